@@ -1,0 +1,1 @@
+"""scmil controller: MPC formulation, LoHA, fuzzy arbitration, C code generation, Python reference."""

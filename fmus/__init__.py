@@ -1,0 +1,1 @@
+"""scmil fmus: the shared FMI layer, modelDescription generation and the build command."""

@@ -1,0 +1,1 @@
+"""scmil harness: units, systems, the co-simulation master, scenarios and the CLI."""
