@@ -1,0 +1,134 @@
+"""Requirements catalogue: loading, validation errors, verdicts."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from reports.requirements import (
+    CatalogueError,
+    UnknownRequirementError,
+    Verdict,
+    evaluate,
+    ids_for_scenario,
+    load_catalogue,
+)
+
+
+def test_shipped_catalogue_loads_and_is_consistent() -> None:
+    cat = load_catalogue()
+    assert len(cat) >= 10
+    for rid, req in cat.items():
+        assert rid == req.id
+        assert req.text and req.metric and req.scenario
+    # every scenario of the paper has requirements
+    for stem in ("overtake_high_risk", "overtake_low_risk", "overtake_return"):
+        assert ids_for_scenario(stem, cat)
+
+
+def _write(tmp_path: Path, body: str) -> Path:
+    p = tmp_path / "cat.toml"
+    p.write_text(body, encoding="utf-8")
+    return p
+
+
+GOOD = """
+[[requirement]]
+id = "R-LE"
+scenario = "s"
+text = "at most"
+metric = "m1"
+op = "<="
+limit = 1.0
+
+[[requirement]]
+id = "R-BT"
+scenario = "s"
+text = "between"
+metric = "m2"
+unit = "N·m"
+op = "between"
+limit = [8, 15]
+
+[[requirement]]
+id = "R-GT"
+scenario = "s"
+text = "strictly above"
+metric = "m3"
+op = ">"
+limit = 0
+"""
+
+
+@pytest.mark.parametrize(
+    ("m1", "m2", "m3", "expected"),
+    [
+        (1.0, 8.0, 1e-9, [True, True, True]),  # boundaries: <= and between are inclusive
+        (1.0000001, 15.0, 0.0, [False, True, False]),  # > is strict
+        (-5.0, 15.01, 3.0, [True, False, True]),
+    ],
+)
+def test_evaluate_operators(tmp_path: Path, m1: float, m2: float, m3: float,
+                            expected: list[bool]) -> None:
+    cat = load_catalogue(_write(tmp_path, GOOD))
+    verdicts = evaluate(["R-LE", "R-BT", "R-GT"], {"m1": m1, "m2": m2, "m3": m3}, cat)
+    assert [v.passed for v in verdicts] == expected
+    assert [v.measured for v in verdicts] == [m1, m2, m3]
+    for v in verdicts:
+        assert (v.reason == "") == v.passed
+
+
+def test_missing_and_nan_metrics_fail_with_reason(tmp_path: Path) -> None:
+    cat = load_catalogue(_write(tmp_path, GOOD))
+    v_missing, v_nan, v_str = evaluate(["R-LE", "R-BT", "R-GT"],
+                                       {"m2": math.nan, "m3": "oops"}, cat)
+    assert not v_missing.passed and "'m1' was not measured" in v_missing.reason
+    assert not v_nan.passed and "NaN" in v_nan.reason
+    assert not v_str.passed and "not a number" in v_str.reason
+    # JSON-serialisable without NaN, and round-trips
+    text = json.dumps([v.to_dict() for v in (v_missing, v_nan, v_str)], allow_nan=False)
+    back = [Verdict.from_dict(d) for d in json.loads(text)]
+    assert back[1].measured is None and back[1].limit == (8.0, 15.0)
+    assert back[0] == v_missing
+
+
+def test_unknown_id_is_named(tmp_path: Path) -> None:
+    cat = load_catalogue(_write(tmp_path, GOOD))
+    with pytest.raises(UnknownRequirementError, match="'NOPE-1'.*catalogue has R-LE"):
+        evaluate(["R-LE", "NOPE-1"], {"m1": 0.0}, cat)
+
+
+def test_limit_text(tmp_path: Path) -> None:
+    cat = load_catalogue(_write(tmp_path, GOOD))
+    assert cat["R-LE"].limit_text() == "≤ 1"
+    assert cat["R-BT"].limit_text() == "between 8 and 15 N·m"
+
+
+@pytest.mark.parametrize(
+    ("mutation", "message"),
+    [
+        (('op = "<="', 'op = "=="'), r"requirement 'R-LE': key 'op' is '=='"),
+        (('limit = [8, 15]', 'limit = 8'), r"'R-BT': key 'limit' must be \[low, high\]"),
+        (('limit = [8, 15]', 'limit = [15, 8]'), r"'R-BT': key 'limit' has low"),
+        (('metric = "m3"\n', ''), r"requirement 'R-GT': missing key 'metric'"),
+        (('limit = 0\n', 'limit = "zero"\n'), r"'R-GT': key 'limit': expected a number"),
+        (('id = "R-GT"', 'id = "R-LE"'), r"'R-LE': duplicate id"),
+        (('unit = "N·m"', 'units = "N·m"'), r"'R-BT': unknown key\(s\) 'units'"),
+    ],
+)
+def test_malformed_catalogue_names_file_id_and_key(tmp_path: Path, mutation: tuple[str, str],
+                                                   message: str) -> None:
+    old, new = mutation
+    assert old in GOOD
+    path = _write(tmp_path, GOOD.replace(old, new, 1))
+    with pytest.raises(CatalogueError, match=message) as info:
+        load_catalogue(path)
+    assert str(path) in str(info.value)
+
+
+def test_missing_catalogue_file(tmp_path: Path) -> None:
+    with pytest.raises(CatalogueError, match="not found"):
+        load_catalogue(tmp_path / "nope.toml")
