@@ -1,0 +1,100 @@
+"""Reading and writing the results time series (``timeseries.csv``, baselines).
+
+A time series is a CSV with a header row of canonical signal names, ``time`` first, one row per
+recorded instant. Reading it checks what a truncated or hand-edited file gets wrong (ragged rows,
+non-numbers, time not increasing) and names the file and line.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+
+class TimeSeriesError(ValueError):
+    """A time-series file is missing or malformed."""
+
+
+Series = dict[str, np.ndarray]
+
+
+def read_timeseries(path: str | Path) -> Series:
+    """Columns of ``path`` by name, as float arrays (``inf``/``nan`` text allowed)."""
+    path = Path(path)
+    if not path.is_file():
+        raise TimeSeriesError(f"time series not found: {path}")
+    with path.open(newline="", encoding="utf-8") as f:
+        reader = csv.reader(f)
+        try:
+            header = [h.strip() for h in next(reader)]
+        except StopIteration:
+            raise TimeSeriesError(f"{path}: empty file (no header row)") from None
+        if not header or header[0] != "time":
+            raise TimeSeriesError(f"{path}: first column must be 'time', got {header[:1]}")
+        dupes = sorted({h for h in header if header.count(h) > 1})
+        if dupes:
+            raise TimeSeriesError(f"{path}: duplicate column(s) {', '.join(dupes)}")
+        rows: list[list[float]] = []
+        for line_no, row in enumerate(reader, start=2):
+            if not row:
+                continue
+            if len(row) != len(header):
+                raise TimeSeriesError(
+                    f"{path}: line {line_no} has {len(row)} fields, the header has "
+                    f"{len(header)} (truncated or corrupt file?)")
+            try:
+                rows.append([float(v) for v in row])
+            except ValueError as exc:
+                raise TimeSeriesError(f"{path}: line {line_no}: {exc}") from None
+    if len(rows) < 2:
+        raise TimeSeriesError(f"{path}: needs at least 2 data rows, has {len(rows)}")
+    data = np.asarray(rows, dtype=float)
+    t = data[:, 0]
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+        bad = int(np.argmax(~np.isfinite(t[1:]) | (np.diff(t) <= 0))) + 3
+        raise TimeSeriesError(f"{path}: 'time' is not finite and strictly increasing "
+                              f"(line {bad})")
+    return {name: data[:, i].copy() for i, name in enumerate(header)}
+
+
+def write_timeseries(path: str | Path, series: Mapping[str, np.ndarray],
+                     columns: Sequence[str] | None = None, digits: int = 7) -> Path:
+    """Write ``series`` (``time`` first) with ``digits`` significant digits."""
+    path = Path(path)
+    columns = list(columns) if columns is not None else list(series)
+    if columns[0] != "time":
+        columns = ["time"] + [c for c in columns if c != "time"]
+    data = np.column_stack([np.asarray(series[c], dtype=float) for c in columns])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(columns)
+        for row in data:
+            w.writerow([f"{v:.{digits}g}" for v in row])
+    return path
+
+
+def resample(series: Mapping[str, np.ndarray], rate_hz: float) -> Series:
+    """Sample every signal at ``rate_hz`` on [t0, t_end] (linear interpolation).
+
+    Integer-valued signals (``mpc_status``) and signals with non-finite values (``ttc_left`` is
+    inf with nobody ahead) keep their last value instead of being interpolated.
+    """
+    t = np.asarray(series["time"], dtype=float)
+    n = int(np.floor((t[-1] - t[0]) * rate_hz + 1e-9)) + 1
+    t_new = t[0] + np.arange(n) / rate_hz
+    out: Series = {"time": t_new}
+    idx = np.clip(np.searchsorted(t, t_new + 1e-12, side="right") - 1, 0, len(t) - 1)
+    for name, y in series.items():
+        if name == "time":
+            continue
+        y = np.asarray(y, dtype=float)
+        finite = np.isfinite(y)
+        if not finite.all() or np.all(y == np.round(y)):
+            out[name] = y[idx]  # hold: interpolating levels or inf (ttc) would invent values
+        else:
+            out[name] = np.interp(t_new, t, y)
+    return out
