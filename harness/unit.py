@@ -38,6 +38,9 @@ class Unit(ABC):
     step_size: float | None = None
     #: True when some output depends directly on an input at the same instant
     feedthrough: bool = True
+    #: optional refinement of ``feedthrough``: the inputs some output depends on directly
+    #: (``None`` = all inputs when ``feedthrough`` is True); the master orders units with it
+    feedthrough_inputs: frozenset[str] | None = None
 
     @abstractmethod
     def initialize(self, t0: float) -> None: ...

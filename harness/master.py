@@ -1,0 +1,353 @@
+"""Fixed-step, multi-rate co-simulation master.
+
+Time is counted in integer base steps: ``t_n = t0 + n * h`` (never accumulated, so no drift).
+A unit with communication step ``k * h`` is at a communication point when ``n % k == 0``; only
+then is it given inputs, asked for outputs and stepped by ``k * h``. Between its points its
+outputs are held in the value buffer (zero-order hold) and its inputs are not touched, so it
+sees them held too.
+
+Evaluation order
+    Units are sorted topologically on the *direct-feedthrough graph*: a connection
+    ``A.y -> B.u`` makes B depend on A when B is feedthrough for ``u`` (``B.feedthrough`` and
+    ``u`` in ``B.feedthrough_inputs``, or that is ``None`` = all inputs). Ties are broken by the
+    order units were given to the :class:`~harness.system.System`.
+
+Loop breaking (deterministic)
+    When no remaining unit is ready, the remaining units contain an algebraic loop. The master
+    takes the first unit, in System declaration order, that lies on such a loop and *delays*
+    its incoming feedthrough connections from units of the same loop (strongly connected
+    component); then it continues sorting. A connection given with ``delayed=True`` is always
+    delayed. Delayed connections are logged as warnings and listed in :attr:`Master.delayed`.
+    A delayed input, when its unit computes its outputs at ``t_n``, holds the source's value
+    from the source's previous evaluation (one communication step old; the start value at t0).
+
+One base step ``n`` (only units at a communication point take part):
+
+1. outputs at ``t_n``, units in evaluation order: a feedthrough unit gets ``set_inputs`` from
+   the buffer, then every unit gets ``update(t_n)`` and ``get_outputs()`` -> buffer; the
+   outputs are checked finite (NaN/inf stops the run).
+2. the recorder samples the buffer if ``t_n`` is a record time.
+3. stepping: a non-feedthrough unit, or a feedthrough unit with a source evaluated after it
+   (delayed or not a feedthrough dependency), gets ``set_inputs`` from the now complete
+   buffer; then every unit gets ``step(t_n, k * h)``.
+
+So every unit steps from ``t_n`` with the inputs of ``t_n`` (Jacobi stepping on a
+Gauss-Seidel-consistent set of outputs); the last base step ends with phase 1 and 2 at
+``t_end`` and no stepping.
+
+Failures: an exception in any unit call, a wrong number of outputs or a non-finite output
+stops the run with :class:`SimulationError` (unit, signal, time, cause). The recorder keeps
+every row recorded so far (``error.recorder``); every unit gets ``safe_state()`` then
+``terminate()`` (on success only ``terminate()``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Mapping, Sequence
+from operator import itemgetter
+
+from harness.recorder import Recorder
+from harness.system import ConfigError, Connection, System
+from harness.unit import Unit
+
+log = logging.getLogger(__name__)
+
+
+class SimulationError(RuntimeError):
+    """A run stopped by a failing unit; ``recorder`` holds the results up to ``time``."""
+
+    def __init__(
+        self,
+        message: str,
+        unit: str | None = None,
+        signal: str | None = None,
+        time: float | None = None,
+        recorder: Recorder | None = None,
+    ) -> None:
+        super().__init__(message)
+        self.unit = unit
+        self.signal = signal
+        self.time = time
+        self.recorder = recorder
+
+
+def _getter(idx: Sequence[int]) -> Callable[[list[float]], Sequence[float]]:
+    """Fast gather of ``buf[i] for i in idx`` as a tuple (itemgetter needs >= 2 indices)."""
+    if len(idx) == 0:
+        return lambda buf: ()
+    if len(idx) == 1:
+        j = idx[0]
+        return lambda buf: (buf[j],)
+    return itemgetter(*idx)
+
+
+class SignalView(Mapping[str, float]):
+    """Read-only current values by canonical name or ``"unit.name"`` (for stop conditions)."""
+
+    def __init__(self, index: dict[str, int], buf: list[float]) -> None:
+        self._index = index
+        self._buf = buf
+
+    def __getitem__(self, key: str) -> float:
+        return self._buf[self._index[key]]
+
+    def __iter__(self):
+        return iter(self._index)
+
+    def __len__(self) -> int:
+        return len(self._index)
+
+
+class Master:
+    """Runs a validated :class:`System` from ``t0`` to ``t_end``.
+
+    ``progress(t, t_end)`` is called every ``progress_every`` base steps;
+    ``stop_condition(t, signals)`` (signals: :class:`SignalView`) is checked after the outputs
+    of every ``stop_every``-th base step and ends the run early (successfully) when true.
+    """
+
+    def __init__(
+        self,
+        system: System,
+        recorder: Recorder | None = None,
+        progress: Callable[[float, float], None] | None = None,
+        progress_every: int = 1000,
+        stop_condition: Callable[[float, SignalView], bool] | None = None,
+        stop_every: int = 1,
+    ) -> None:
+        system.validate()
+        self.system = system
+        self.recorder = recorder if recorder is not None else Recorder()
+        self.progress = progress
+        self.progress_every = max(1, int(progress_every))
+        self.stop_condition = stop_condition
+        self.stop_every = max(1, int(stop_every))
+        self.order, self.delayed = self._sort()
+        self.stopped_at: float | None = None
+
+    # -- ordering -------------------------------------------------------------------------
+    def _is_dependency(self, c: Connection) -> bool:
+        dst = self.system.units[c.dst_unit]
+        if c.delayed or not dst.feedthrough:
+            return False
+        ft_in = getattr(dst, "feedthrough_inputs", None)
+        return ft_in is None or c.dst_port in ft_in
+
+    def _sort(self) -> tuple[list[str], list[Connection]]:
+        names = list(self.system.units)
+        deps: dict[str, list[Connection]] = {n: [] for n in names}
+        delayed = [c for c in self.system.connections if c.delayed]
+        for c in self.system.connections:
+            if self._is_dependency(c):
+                deps[c.dst_unit].append(c)
+        order: list[str] = []
+        done: set[str] = set()
+        remaining = list(names)
+        while remaining:
+            ready = next((u for u in remaining if all(c.src_unit in done for c in deps[u])), None)
+            if ready is None:
+                ready = self._break_loop(remaining, deps, delayed)
+                if ready is None:
+                    continue
+            order.append(ready)
+            done.add(ready)
+            remaining.remove(ready)
+        return order, delayed
+
+    def _break_loop(
+        self, remaining: list[str], deps: dict[str, list[Connection]], delayed: list[Connection]
+    ) -> str | None:
+        rem = set(remaining)
+
+        def reach(u: str) -> set[str]:
+            seen: set[str] = set()
+            stack = [u]
+            while stack:
+                v = stack.pop()
+                for c in deps[v]:
+                    if c.src_unit in rem and c.src_unit not in seen:
+                        seen.add(c.src_unit)
+                        stack.append(c.src_unit)
+            return seen
+
+        for u in remaining:  # declaration order
+            r = reach(u)
+            if u not in r:
+                continue
+            scc = {v for v in r if u in reach(v)} | {u}
+            cut = [c for c in deps[u] if c.src_unit in scc]
+            for c in cut:
+                log.warning("algebraic loop: delaying connection %s by one step", c)
+                delayed.append(c)
+            deps[u] = [c for c in deps[u] if c not in cut]
+            return None
+        raise AssertionError("no ready unit and no loop: inconsistent dependency graph")
+
+    # -- running --------------------------------------------------------------------------
+    def run(self, t_end: float, t0: float = 0.0) -> Recorder:
+        """Run the system; returns the recorder. Raises :class:`SimulationError` on failure."""
+        sysm = self.system
+        h = sysm.base_step
+        span = (t_end - t0) / h
+        n_end = round(span)
+        if n_end < 1 or abs(n_end - span) > 1e-6:
+            raise ConfigError(
+                f"duration {t_end - t0:g} s is not a positive integer multiple of the base step "
+                f"{h:g} s"
+            )
+        units = sysm.units
+        # buffer layout: outputs of every unit (declaration order), then constants for
+        # unconnected inputs
+        slot: dict[tuple[str, str], int] = {}
+        out_list: list[tuple[str, str]] = []
+        buf: list[float] = []
+        span_of: dict[str, tuple[int, int]] = {}
+        for name, u in units.items():
+            lo = len(buf)
+            for p in u.outputs:
+                slot[(name, p.name)] = len(buf)
+                out_list.append((name, p.name))
+                buf.append(float(p.start))
+            span_of[name] = (lo, len(buf))
+        n_out = len(buf)
+        driver = {(c.dst_unit, c.dst_port): c for c in sysm.connections}
+        in_idx: dict[str, list[int]] = {}
+        for name, u in units.items():
+            idx = []
+            for p in u.inputs:
+                c = driver.get((name, p.name))
+                if c is not None:
+                    idx.append(slot[(c.src_unit, c.src_port)])
+                else:
+                    idx.append(len(buf))
+                    buf.append(sysm.fixed.get((name, p.name), float(p.start)))
+            in_idx[name] = idx
+        rec = self.recorder
+        rec.bind(out_list, list(range(n_out)), h, n_end)
+        pos = {n: i for i, n in enumerate(self.order)}
+        plan1, plan2 = [], []
+        for name in self.order:
+            u = units[name]
+            k = sysm.rate(name)
+            lo, hi = span_of[name]
+            get = _getter(in_idx[name])
+            ft = bool(u.feedthrough)
+            late = any(pos[c.src_unit] >= pos[name] for c in sysm.connections if c.dst_unit == name)
+            plan1.append((k, name, u, ft and bool(u.inputs), get, lo, hi))
+            plan2.append((k, name, u, (not ft or late) and bool(u.inputs), get, k * h))
+        view_index = {f"{u}.{n}": i for i, (u, n) in enumerate(out_list)}
+        for i, (_u, n) in reversed(list(enumerate(out_list))):
+            view_index[n] = i
+        view = SignalView(view_index, buf)
+
+        started: list[Unit] = []
+        current, phase, n = "", "initialize", 0
+        t = t0
+        failed = False
+        try:
+            for name in self.order:
+                current = name
+                started.append(units[name])  # terminate() even if initialize() fails half-way
+                units[name].initialize(t0)
+            for name in self.order:  # start values of the buffer: outputs after initialization
+                current = name
+                lo, hi = span_of[name]
+                self._store(buf, lo, hi, units[name].get_outputs(), name, t0)
+            rec_every = rec.every
+            prog, prog_every = self.progress, self.progress_every
+            stop, stop_every = self.stop_condition, self.stop_every
+            isfinite = math.isfinite
+            while True:
+                t = t0 + n * h
+                phase = "outputs"
+                for k, current, u, set_in, get, lo, hi in plan1:
+                    if n % k:
+                        continue
+                    if set_in:
+                        u.set_inputs(get(buf))
+                    u.update(t)
+                    y = u.get_outputs()
+                    if len(y) != hi - lo or not isfinite(sum(y)):
+                        self._store(buf, lo, hi, y, current, t)
+                    buf[lo:hi] = y
+                phase = "record"
+                if n % rec_every == 0:
+                    rec.record(t, buf)
+                if stop is not None and n % stop_every == 0 and stop(t, view):
+                    self.stopped_at = t
+                    break
+                if n == n_end:
+                    break
+                phase = "step"
+                for k, current, u, set_in, get, hk in plan2:  # noqa: B007 - read on error
+                    if n % k:
+                        continue
+                    if set_in:
+                        u.set_inputs(get(buf))
+                    u.step(t, hk)
+                n += 1
+                if prog is not None and n % prog_every == 0:
+                    prog(t0 + n * h, t_end)
+            rec.complete = True
+        except SimulationError as e:
+            failed = True
+            e.recorder = rec
+            raise
+        except Exception as e:
+            failed = True
+            raise SimulationError(
+                f"unit {current!r} failed at t = {t:.6g} s ({phase}): {type(e).__name__}: {e}",
+                unit=current,
+                time=t,
+                recorder=rec,
+            ) from e
+        finally:
+            self._shutdown(started, failed)
+        return rec
+
+    def _store(
+        self, buf: list[float], lo: int, hi: int, y: Sequence[float], unit: str, t: float
+    ) -> None:
+        """Checked slow path: right number of outputs, all finite."""
+        u = self.system.units[unit]
+        if len(y) != hi - lo:
+            raise SimulationError(
+                f"unit {unit!r} returned {len(y)} outputs at t = {t:.6g} s, declares {hi - lo}",
+                unit=unit,
+                time=t,
+            )
+        for p, v in zip(u.outputs, y, strict=True):
+            if not math.isfinite(v):
+                raise SimulationError(
+                    f"unit {unit!r} output {p.name!r} is {v} at t = {t:.6g} s",
+                    unit=unit,
+                    signal=p.name,
+                    time=t,
+                )
+        buf[lo:hi] = y
+
+    def _shutdown(self, started: list[Unit], failed: bool) -> None:
+        if failed:
+            for u in started:
+                try:
+                    u.safe_state()
+                except Exception:  # keep going: every unit must get its chance
+                    log.exception("safe_state() of unit %r failed", u.name)
+        for u in started:
+            try:
+                u.terminate()
+            except Exception:
+                log.exception("terminate() of unit %r failed", u.name)
+
+
+def simulate(
+    system: System,
+    t_end: float,
+    t0: float = 0.0,
+    recorder: Recorder | None = None,
+    **kwargs,
+) -> Recorder:
+    """Validate ``system``, run it from ``t0`` to ``t_end`` and return the recorder."""
+    return Master(system, recorder=recorder, **kwargs).run(t_end, t0)
