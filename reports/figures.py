@@ -53,7 +53,7 @@ def plot_figure4(csv_path: str | Path, png_path: str | Path, title: str = "",
     error with lane markings, lateral acceleration, TTC with the left-lane vehicle (clipped)."""
     s = read_timeseries(csv_path)
     png_path = Path(png_path)
-    fig, axes = plt.subplots(5, 1, sharex=True, figsize=(9, 11), constrained_layout=True)
+    fig, axes = plt.subplots(5, 1, sharex=True, figsize=(9, 9.5), constrained_layout=True)
     t = s["time"]
 
     _panel(axes[0], s, _TORQUES, "torque [N·m]")
@@ -154,7 +154,8 @@ def plot_birds_eye(csv_path: str | Path, png_path: str | Path, title: str = "",
     ax.set_xlabel("x [m] (markers every 2 s)")
     ax.set_ylabel("y [m] (left +)")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper left", fontsize=8, ncol=4)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper left", fontsize=8, ncol=4)
     ax.set_title(title or "bird's-eye view (axes not to scale)")
     png_path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png_path, dpi=90)

@@ -1,0 +1,230 @@
+"""``scmil report RESULTS_DIR [--out DIR]``: the V&V report of a results folder.
+
+Writes ``report.html`` (self-contained: verdict tables first, then the Figure-4 and bird's-eye
+plots, then traceability), ``junit.xml`` (one test case per requirement) and ``summary.json``
+(metrics and verdicts of every scenario) into ``--out`` (default: the results folder), and prints
+where they are. It reads results only; it never runs a simulation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+import tempfile
+from collections.abc import Mapping
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from reports.figures import LANE_WIDTH, plot_birds_eye, plot_figure4
+from reports.html import Image, Row, Section, flatten, render_html, write_html
+from reports.junit import Case, Suite, write_junit
+from reports.requirements import CatalogueError, Requirement, load_catalogue
+from reports.results import ResultsError, ScenarioResult, load_results
+from reports.timeseries import TimeSeriesError
+
+NOT_RECORDED = "not recorded"
+
+
+def _get(data: Mapping[str, Any], *paths: str) -> Any:
+    """First value found among dotted key ``paths`` (run.json writers differ in nesting)."""
+    for p in paths:
+        node: Any = data
+        for key in p.split("."):
+            if not isinstance(node, Mapping) or key not in node:
+                break
+            node = node[key]
+        else:
+            return node
+    return None
+
+
+def _text(value: Any) -> str:
+    if value is None:
+        return NOT_RECORDED
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    return str(value)
+
+
+def _fmu_rows(fmus: Any) -> list[tuple[str, str]]:
+    if isinstance(fmus, Mapping):
+        items = [(str(k), v) for k, v in fmus.items()]
+    elif isinstance(fmus, list):
+        items = [(str(v.get("name", i)) if isinstance(v, Mapping) else str(i), v)
+                 for i, v in enumerate(fmus)]
+    else:
+        return [("FMUs", NOT_RECORDED)]
+    rows = []
+    for name, info in items:
+        info = info if isinstance(info, Mapping) else {"path": info}
+        for key in ("path", "sha256", "guid"):
+            rows.append((f"{name} {key}", _text(info.get(key))))
+        for key, value in info.items():
+            if key not in ("path", "sha256", "guid", "name"):
+                rows.append((f"{name} {key}", _text(value)))
+    return rows or [("FMUs", NOT_RECORDED)]
+
+
+def traceability(run: Mapping[str, Any]) -> list[tuple[str, list[tuple[str, str]]]]:
+    """The traceability block from a run.json: provenance, FMUs, versions, parameters, rest."""
+    dirty = _get(run, "git.dirty", "git_dirty")
+    provenance = [
+        ("git commit", _text(_get(run, "git.commit", "git_commit", "commit"))),
+        ("git dirty (uncommitted changes)", _text(dirty)),
+        ("date", _text(_get(run, "date", "started", "timestamp"))),
+        ("platform", _text(_get(run, "platform", "environment.platform"))),
+        ("scenario file", _text(_get(run, "scenario.path", "scenario_path", "scenario_file"))),
+        ("scenario SHA-256", _text(_get(run, "scenario.sha256", "scenario_sha256"))),
+    ]
+    groups = [("Provenance", provenance), ("FMUs (path, SHA-256, GUID)",
+                                           _fmu_rows(_get(run, "fmus")))]
+    for title, key in (("Package and compiler versions", "versions"),
+                       ("Parameters", "parameters")):
+        value = _get(run, key)
+        groups.append((title, flatten(value) if value else [(key, NOT_RECORDED)]))
+    shown = {"git", "git_commit", "git_dirty", "commit", "date", "platform", "scenario",
+             "scenario_path", "scenario_sha256", "scenario_file", "fmus", "versions",
+             "parameters"}
+    rest = {k: v for k, v in run.items() if k not in shown}
+    if rest:
+        groups.append(("Other run metadata", flatten(rest)))
+    return groups
+
+
+def _lane_width(run: Mapping[str, Any]) -> float:
+    for key, value in flatten(run.get("parameters") or {}):
+        if key.split(".")[-1] == "lane_width":
+            try:
+                return float(value)
+            except ValueError:
+                break
+    return LANE_WIDTH
+
+
+def scenario_section(res: ScenarioResult, workdir: Path) -> Section:
+    lane = _lane_width(res.run)
+    fig4 = plot_figure4(res.timeseries, workdir / f"{res.stem}_fig4.png", title=res.stem,
+                        lane_width=lane)
+    bird = plot_birds_eye(res.timeseries, workdir / f"{res.stem}_bird.png", lane_width=lane)
+    rows = [Row.from_verdict(v) for v in res.verdicts]
+    for r in rows:
+        r.evidence += f" from {res.stem}/timeseries.csv"
+    return Section(
+        anchor=res.stem, title=f"Scenario {res.stem}", rows=rows, notes=res.notes,
+        images=[Image.from_png(fig4, "Figure-4 layout: torques, LoHA/LoSA, lateral error, "
+                               "lateral acceleration, TTC with the left-lane vehicle"),
+                Image.from_png(bird, "Bird's-eye view: lanes, ego path (colour: LoSA), "
+                               "traffic")],
+        trace=traceability(res.run),
+        description=f"results: {res.folder}",
+    )
+
+
+def uncovered_section(results: list[ScenarioResult], catalogue: Mapping[str, Requirement]
+                      ) -> Section | None:
+    judged = {v.id for r in results for v in r.verdicts}
+    rows = [Row(id=req.id, text=req.text, measured="—", limit=req.limit_text(), status="n/a",
+                reason=f"scenario {req.scenario!r} is not in these results")
+            for req in catalogue.values() if req.id not in judged]
+    if not rows:
+        return None
+    return Section(anchor="not-covered", title="Catalogue requirements not covered", rows=rows,
+                   description="Requirements of the catalogue whose scenario was not run here.")
+
+
+def junit_suites(results: list[ScenarioResult], uncovered: Section | None) -> list[Suite]:
+    suites = []
+    for res in results:
+        cases = []
+        for v in res.verdicts:
+            msg = v.reason or f"measured {v.measured_text()}, required {v.limit_text()}"
+            details = (f"requirement {v.id}: {v.text}\nmetric {v.metric}: measured "
+                       f"{v.measured_text()}, required {v.limit_text()}")
+            if v.reason and not v.reason.startswith("measured"):
+                details += f"\n{v.reason}"
+            cases.append(Case(name=f"{v.id}: {v.text}", classname=f"scmil.{res.stem}",
+                              status="pass" if v.passed else "fail", message=msg,
+                              details=details))
+        props = {re.sub(r"\W+", "_", k.split(" (")[0]).strip("_").lower(): v
+                 for k, v in traceability(res.run)[0][1]}
+        suites.append(Suite(name=res.stem, cases=cases, properties=props))
+    if uncovered:
+        suites.append(Suite(name="not-covered", cases=[
+            Case(name=f"{r.id}: {r.text}", classname="scmil.not-covered", status="n/a",
+                 message=r.reason) for r in uncovered.rows]))
+    return suites
+
+
+def summary(results: list[ScenarioResult], uncovered: Section | None, results_dir: Path
+            ) -> dict[str, Any]:
+    return {
+        "results": str(results_dir),
+        "generated": datetime.now(UTC).isoformat(timespec="seconds"),
+        "passed": all(r.passed for r in results),
+        "scenarios": {r.stem: {"passed": r.passed,
+                               "metrics": {k: (v if math.isfinite(v) else None)
+                                           for k, v in r.metrics.items()},
+                               "verdicts": [v.to_dict() for v in r.verdicts],
+                               "notes": r.notes} for r in results},
+        "not_covered": [row.id for row in uncovered.rows] if uncovered else [],
+    }
+
+
+def write_report(results_dir: str | Path, out_dir: str | Path | None = None,
+                 catalogue: Mapping[str, Requirement] | None = None) -> dict[str, Path]:
+    """Write report.html, junit.xml and summary.json; returns their paths by kind."""
+    results_dir = Path(results_dir)
+    out = Path(out_dir) if out_dir is not None else results_dir
+    cat = load_catalogue() if catalogue is None else catalogue
+    results = load_results(results_dir, cat)
+    with tempfile.TemporaryDirectory(prefix="scmil-report-") as tmp:
+        sections = [scenario_section(r, Path(tmp)) for r in results]
+    uncovered = uncovered_section(results, cat)
+    html = render_html("scmil V&V report", sections, subtitle=f"results {results_dir}",
+                       extra=uncovered)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {
+        "html": write_html(out / "report.html", html),
+        "junit": write_junit(out / "junit.xml", junit_suites(results, uncovered)),
+        "summary": out / "summary.json",
+    }
+    paths["summary"].write_text(json.dumps(summary(results, uncovered, results_dir), indent=2,
+                                           allow_nan=False), encoding="utf-8")
+    return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="scmil report", description=__doc__.splitlines()[0])
+    ap.add_argument("results", type=Path, help="results folder written by 'scmil run'")
+    ap.add_argument("--out", type=Path, help="where to write the report (default: RESULTS)")
+    ap.add_argument("--catalogue", type=Path, help="requirements catalogue (default: shipped)")
+    ap.add_argument("--strict", action="store_true",
+                    help="exit 1 when any requirement fails (default: 0 once written)")
+    args = ap.parse_args(argv)
+    try:
+        cat = load_catalogue(args.catalogue)
+        paths = write_report(args.results, args.out, cat)
+        data = json.loads(paths["summary"].read_text(encoding="utf-8"))
+    except (ResultsError, TimeSeriesError, CatalogueError, KeyError) as exc:
+        print(f"scmil report: error: {exc}", file=sys.stderr)
+        return 2
+    for stem, sc in data["scenarios"].items():
+        n = len(sc["verdicts"])
+        ok = sum(v["passed"] for v in sc["verdicts"])
+        failed = [v["id"] for v in sc["verdicts"] if not v["passed"]]
+        print(f"{stem}: {ok}/{n} requirements passed"
+              + (f" (failed: {', '.join(failed)})" if failed else ""))
+    if data["not_covered"]:
+        print(f"not covered by these results: {', '.join(data['not_covered'])}")
+    print(f"report: {paths['html']}")
+    print(f"junit:  {paths['junit']}")
+    print(f"json:   {paths['summary']}")
+    return 1 if args.strict and not data["passed"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

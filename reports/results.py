@@ -1,0 +1,147 @@
+"""Loading a results folder written by ``scmil run`` (format in docs/architecture.md).
+
+``DIR/<stem>/{timeseries.csv, metrics.json, run.json}`` per scenario. Everything a report needs
+is checked here, once, with errors that name the folder, the file and the key, so a missing or
+truncated folder never turns into a half-written report.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from reports.requirements import (
+    Requirement,
+    Verdict,
+    evaluate,
+    ids_for_scenario,
+    load_catalogue,
+    lookup,
+)
+from reports.timeseries import read_timeseries
+
+REQUIRED_FILES = ("timeseries.csv", "metrics.json", "run.json")
+
+
+class ResultsError(ValueError):
+    """A results folder is missing, incomplete or malformed."""
+
+
+@dataclass
+class ScenarioResult:
+    stem: str
+    folder: Path
+    metrics: dict[str, float]
+    recorded: list[Verdict]  # as judged at run time (metrics.json)
+    verdicts: list[Verdict]  # judged now against the catalogue
+    run: dict[str, Any]
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def timeseries(self) -> Path:
+        return self.folder / "timeseries.csv"
+
+    @property
+    def passed(self) -> bool:
+        return all(v.passed for v in self.verdicts)
+
+
+def scenario_folders(results_dir: str | Path) -> list[Path]:
+    """Sub-folders of ``results_dir`` that hold a scenario run (any of the result files)."""
+    root = Path(results_dir)
+    if not root.exists():
+        raise ResultsError(f"results folder not found: {root}")
+    if not root.is_dir():
+        raise ResultsError(f"not a folder: {root}")
+    folders = sorted(p for p in root.iterdir() if p.is_dir() and
+                     any((p / f).exists() for f in REQUIRED_FILES))
+    if not folders:
+        raise ResultsError(f"{root}: no scenario results (expected <scenario>/"
+                           f"{{{', '.join(REQUIRED_FILES)}}}; run 'scmil run ... --out {root}')")
+    return folders
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise ResultsError(f"{path}: not valid JSON ({exc}); truncated file?") from None
+    if not isinstance(data, dict):
+        raise ResultsError(f"{path}: expected a JSON object, got {type(data).__name__}")
+    return data
+
+
+def _read_metrics(path: Path) -> tuple[dict[str, float], list[Verdict]]:
+    data = _read_json(path)
+    for key in ("scenario", "metrics", "verdicts", "passed"):
+        if key not in data:
+            raise ResultsError(f"{path}: missing key {key!r}")
+    if not isinstance(data["metrics"], dict):
+        raise ResultsError(f"{path}: key 'metrics' must be an object of name: number")
+    metrics: dict[str, float] = {}
+    for name, value in data["metrics"].items():
+        if value is None:
+            metrics[name] = math.nan  # JSON has no NaN; the runner writes null
+        elif isinstance(value, bool) or not isinstance(value, int | float):
+            raise ResultsError(f"{path}: metrics.{name} is not a number: {value!r}")
+        else:
+            metrics[name] = float(value)
+    if not isinstance(data["verdicts"], list):
+        raise ResultsError(f"{path}: key 'verdicts' must be a list")
+    verdicts = []
+    for i, v in enumerate(data["verdicts"]):
+        if not isinstance(v, dict):
+            raise ResultsError(f"{path}: verdicts[{i}] is not an object")
+        try:
+            verdicts.append(Verdict.from_dict(v, where=f"{path}: verdicts[{i}]"))
+        except (TypeError, ValueError) as exc:
+            raise ResultsError(str(exc) if str(path) in str(exc) else f"{path}: {exc}") from None
+    return metrics, verdicts
+
+
+def load_scenario(folder: str | Path, catalogue: Mapping[str, Requirement] | None = None
+                  ) -> ScenarioResult:
+    """One scenario folder, checked, with its verdicts judged against ``catalogue``.
+
+    The requirements are those the run judged plus every catalogue entry written for this
+    scenario (stem); an ID the catalogue does not know is an error naming the file.
+    """
+    folder = Path(folder)
+    missing = [f for f in REQUIRED_FILES if not (folder / f).is_file()]
+    if missing:
+        raise ResultsError(f"{folder}: incomplete scenario results, missing "
+                           f"{', '.join(missing)} (run interrupted?)")
+    read_timeseries(folder / "timeseries.csv")  # raises on a truncated/corrupt file
+    metrics, recorded = _read_metrics(folder / "metrics.json")
+    run = _read_json(folder / "run.json")
+    cat = load_catalogue() if catalogue is None else catalogue
+    ids = [v.id for v in recorded]
+    try:
+        lookup(ids, cat)
+    except KeyError as exc:
+        raise ResultsError(f"{folder / 'metrics.json'}: {exc}") from None
+    ids += [i for i in ids_for_scenario(folder.name, cat) if i not in ids]
+    verdicts = evaluate(ids, metrics, cat)
+    notes = []
+    by_id = {v.id: v for v in recorded}
+    for v in verdicts:
+        old = by_id.get(v.id)
+        if old is None:
+            notes.append(f"{v.id} is in the catalogue for this scenario but was not judged by "
+                         "the run; judged here from the recorded metrics")
+        elif old.passed != v.passed or old.limit != v.limit or old.op != v.op:
+            notes.append(f"{v.id}: the run recorded {'pass' if old.passed else 'fail'} against "
+                         f"{old.limit_text()}; the current catalogue says {v.limit_text()}")
+    return ScenarioResult(stem=folder.name, folder=folder, metrics=metrics, recorded=recorded,
+                          verdicts=verdicts, run=run, notes=notes)
+
+
+def load_results(results_dir: str | Path, catalogue: Mapping[str, Requirement] | None = None
+                 ) -> list[ScenarioResult]:
+    """Every scenario of ``results_dir``, checked (see :func:`load_scenario`)."""
+    cat = load_catalogue() if catalogue is None else catalogue
+    return [load_scenario(f, cat) for f in scenario_folders(results_dir)]

@@ -1,0 +1,255 @@
+"""`scmil report`: HTML, JUnit XML and JSON from a results folder, and its error messages.
+
+Rendering is tested on synthetic results folders (tests/test_reports_synth.py); what the report
+says about real runs is tested in tests/test_reports_closed_loop.py.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import lxml.html
+import matplotlib.image
+import pytest
+import xmlschema
+from test_reports_synth import make_results, synth_series
+
+from reports import report
+from reports.figures import plot_birds_eye, plot_figure4, traffic_tracks
+from reports.html import PNG_MAGIC
+from reports.junit import SCHEMA, validate_junit
+from reports.requirements import ids_for_scenario, load_catalogue
+from reports.timeseries import TimeSeriesError, read_timeseries, resample, write_timeseries
+
+STEMS = ("overtake_high_risk", "overtake_low_risk", "overtake_return")
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, str]:
+    root = make_results(tmp_path_factory.mktemp("results"), STEMS)
+    out = tmp_path_factory.mktemp("out")
+    buf = io.StringIO()
+    import contextlib
+
+    with contextlib.redirect_stdout(buf):
+        assert report.main([str(root), "--out", str(out)]) == 0
+    return root, out, buf.getvalue()
+
+
+def test_prints_where_the_report_is(rendered: tuple[Path, Path, str]) -> None:
+    _, out, printed = rendered
+    assert f"report: {out / 'report.html'}" in printed
+    assert "overtake_high_risk: 6/7 requirements passed (failed: S1-LOSA-MIN)" in printed
+    assert "not covered by these results: LK-EY" in printed
+
+
+def test_html_has_every_requirement_with_its_verdict(rendered: tuple[Path, Path, str]) -> None:
+    root, out, _ = rendered
+    doc = lxml.html.fromstring((out / "report.html").read_text(encoding="utf-8"))
+    cat = load_catalogue()
+    expected_fail = {ids_for_scenario(s, cat)[0] for s in STEMS}  # make_results fails the first
+    seen = {}
+    for tr in doc.xpath("//table[@class='verdicts']//tr[td]"):
+        cells = tr.xpath("./td")
+        rid = cells[0].text_content().strip()
+        seen[rid] = cells[-1].text_content().strip()
+    for stem in STEMS:
+        for rid in ids_for_scenario(stem, cat):
+            assert seen[rid] == ("FAIL" if rid in expected_fail else "PASS"), rid
+    assert seen["LK-EY"] == "N/A"  # scenario not in these results, still listed
+    # the requirement text and its limit are shown
+    text = doc.text_content()
+    assert cat["S1-TASSIST-PEAK"].text in text and "between 8 and 15 N·m" in text
+
+
+def test_verdicts_come_before_plots_and_images_decode(rendered: tuple[Path, Path, str]) -> None:
+    _, out, _ = rendered
+    doc = lxml.html.fromstring((out / "report.html").read_text(encoding="utf-8"))
+    sections = doc.xpath("//section[.//img]")
+    assert len(sections) == len(STEMS)
+    for sec in sections:
+        order = [el.tag for el in sec.iter() if el.tag in ("table", "img")]
+        assert order[0] == "table" and order.index("img") > 0
+        imgs = sec.xpath(".//img")
+        assert len(imgs) == 2  # Figure-4 layout + bird's-eye
+        for img in imgs:
+            src = img.get("src")
+            assert src.startswith("data:image/png;base64,")  # embedded, no external file
+            raw = base64.b64decode(src.split(",", 1)[1], validate=True)
+            assert raw.startswith(PNG_MAGIC)
+            pixels = matplotlib.image.imread(io.BytesIO(raw), format="png")
+            assert pixels.shape[0] > 200 and pixels.shape[1] > 400
+            assert pixels.std() > 0.01  # not a blank image
+    assert not doc.xpath("//*[@src and not(starts-with(@src, 'data:'))]")
+    assert not doc.xpath("//link[@rel='stylesheet']")
+
+
+def test_traceability_block(rendered: tuple[Path, Path, str]) -> None:
+    _, out, _ = rendered
+    text = (out / "report.html").read_text(encoding="utf-8")
+    for needle in ("0123456789abcdef", "cd" * 32, "{1234-vehicle}", "ab" * 32,
+                   "harness/scenarios/overtake_low_risk.toml", "fmpy", "gcc", "steering.B",
+                   "Linux-x86_64", "git dirty"):
+        assert needle in text, needle
+
+
+def test_junit_validates_and_has_one_case_per_requirement(
+        rendered: tuple[Path, Path, str]) -> None:
+    _, out, _ = rendered
+    path = out / "junit.xml"
+    validate_junit(path)
+    root = ET.parse(path).getroot()
+    cat = load_catalogue()
+    suites = {s.get("name"): s for s in root.iter("testsuite")}
+    for stem in STEMS:
+        cases = suites[stem].findall("testcase")
+        assert [c.get("name").split(":")[0] for c in cases] == ids_for_scenario(stem, cat)
+        failures = [c for c in cases if c.find("failure") is not None]
+        assert len(failures) == 1 == int(suites[stem].get("failures"))
+        msg = failures[0].find("failure").get("message")
+        assert msg.startswith("measured ") and "required " in msg
+    assert int(root.get("tests")) == len(cat)  # every requirement of the catalogue is a case
+    assert suites["not-covered"].find("testcase/skipped") is not None
+
+
+def test_junit_schema_rejects_malformed_reports(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.xml"
+    bad.write_text('<testsuites><testsuite tests="x"><testcase/></testsuite></testsuites>')
+    with pytest.raises(xmlschema.XMLSchemaValidationError):
+        xmlschema.XMLSchema(SCHEMA).validate(str(bad))
+
+
+def test_summary_json(rendered: tuple[Path, Path, str]) -> None:
+    _, out, _ = rendered
+    data = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    assert data["passed"] is False and data["not_covered"] == ["LK-EY"]
+    assert set(data["scenarios"]) == set(STEMS)
+    sc = data["scenarios"]["overtake_low_risk"]
+    assert sc["metrics"]["losa_final"] == 0.05
+    assert [v["passed"] for v in sc["verdicts"]].count(False) == 1
+
+
+def test_strict_exits_nonzero_on_failed_requirement(rendered: tuple[Path, Path, str],
+                                                    tmp_path: Path) -> None:
+    root, _, _ = rendered
+    assert report.main([str(root), "--out", str(tmp_path), "--strict"]) == 1
+
+
+# --- clear errors ------------------------------------------------------------------------
+
+
+def _err(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
+    assert report.main(argv) == 2
+    return capsys.readouterr().err
+
+
+def test_missing_results_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert "results folder not found" in _err(capsys, [str(tmp_path / "nope")])
+    assert "no scenario results" in _err(capsys, [str(tmp_path)])
+
+
+@pytest.mark.parametrize("missing", ["run.json", "metrics.json", "timeseries.csv"])
+def test_incomplete_scenario_folder_names_missing_file(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], missing: str) -> None:
+    root = make_results(tmp_path / "r")
+    (root / "overtake_low_risk" / missing).unlink()
+    err = _err(capsys, [str(root), "--out", str(tmp_path / "o")])
+    assert "overtake_low_risk" in err and f"missing {missing}" in err
+    assert not (tmp_path / "o" / "report.html").exists()  # no half-written report
+
+
+def test_truncated_timeseries(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    root = make_results(tmp_path / "r")
+    csv = root / "overtake_low_risk" / "timeseries.csv"
+    text = csv.read_text()
+    csv.write_text(text[: len(text) // 2 - 7])  # cut in the middle of a line
+    err = _err(capsys, [str(root)])
+    assert "timeseries.csv: line" in err and "truncated" in err
+
+
+def test_truncated_or_malformed_metrics(tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    root = make_results(tmp_path / "r")
+    m = root / "overtake_low_risk" / "metrics.json"
+    good = m.read_text()
+    m.write_text(good[:50])
+    assert "metrics.json: not valid JSON" in _err(capsys, [str(root)])
+    data = json.loads(good)
+    data["metrics"]["losa_final"] = "low"
+    m.write_text(json.dumps(data))
+    assert "metrics.losa_final is not a number: 'low'" in _err(capsys, [str(root)])
+    del data["verdicts"]
+    m.write_text(json.dumps(data))
+    assert "metrics.json: missing key 'verdicts'" in _err(capsys, [str(root)])
+
+
+def test_unknown_requirement_id(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    root = make_results(tmp_path / "r")
+    m = root / "overtake_low_risk" / "metrics.json"
+    data = json.loads(m.read_text())
+    data["verdicts"][0]["id"] = "S9-NO-SUCH"
+    m.write_text(json.dumps(data))
+    err = _err(capsys, [str(root)])
+    assert "metrics.json" in err and "unknown requirement ID(s) 'S9-NO-SUCH'" in err
+
+
+def test_catalogue_change_is_noted(tmp_path: Path) -> None:
+    root = make_results(tmp_path / "r")
+    cat_text = Path(report.__file__).with_name("requirements.toml").read_text(encoding="utf-8")
+    cat_path = tmp_path / "cat.toml"
+    cat_path.write_text(cat_text.replace("limit = 0.05\n", "limit = 0.01\n", 1),
+                        encoding="utf-8")
+    paths = report.write_report(root, tmp_path / "o", load_catalogue(cat_path))
+    html = paths["html"].read_text(encoding="utf-8")
+    assert "the current catalogue says ≤ 0.01" in html
+
+
+# --- figures and time series ---------------------------------------------------------------
+
+
+def test_figures_tolerate_missing_columns(tmp_path: Path) -> None:
+    s = synth_series()
+    partial = {k: s[k] for k in ("time", "e_y", "LoSA")}
+    csv = write_timeseries(tmp_path / "p.csv", partial)
+    for fn in (plot_figure4, plot_birds_eye):
+        png = fn(csv, tmp_path / f"{fn.__name__}.png")
+        assert png.read_bytes().startswith(PNG_MAGIC)
+
+
+def test_traffic_tracks_found_by_column_pairs() -> None:
+    s = synth_series()
+    s["left1_x"], s["left1_y"] = s["x"] - 30, s["x"] * 0 + 3.5
+    s["orphan_x"] = s["x"]
+    assert sorted(traffic_tracks(s)) == ["lead", "left1"]
+
+
+def test_timeseries_roundtrip_and_resample(tmp_path: Path) -> None:
+    s = synth_series(duration=2.0, rate=1000.0)
+    p = write_timeseries(tmp_path / "s.csv", s)
+    back = read_timeseries(p)
+    assert list(back) == list(s)
+    assert abs(back["e_y"] - s["e_y"]).max() < 1e-6 * 3.5
+    r = resample(back, 20.0)
+    assert len(r["time"]) == 41 and r["time"][-1] == pytest.approx(2.0)
+    assert set(r["mpc_status"]) == {0.0}
+    # inf (nobody ahead) is held, not interpolated into nan
+    assert r["ttc_left"][0] == float("inf")
+
+
+def test_timeseries_errors(tmp_path: Path) -> None:
+    p = tmp_path / "bad.csv"
+    p.write_text("t,a\n0,1\n1,2\n")
+    with pytest.raises(TimeSeriesError, match="first column must be 'time'"):
+        read_timeseries(p)
+    p.write_text("time,a\n0,1\n0,2\n")
+    with pytest.raises(TimeSeriesError, match="strictly increasing"):
+        read_timeseries(p)
+    p.write_text("time,a\n0,1\n1,x\n")
+    with pytest.raises(TimeSeriesError, match="line 3"):
+        read_timeseries(p)
+    with pytest.raises(TimeSeriesError, match="not found"):
+        read_timeseries(tmp_path / "none.csv")
