@@ -1,0 +1,409 @@
+"""Read a model's ``variables.toml`` and generate ``variables.h`` and ``modelDescription.xml``.
+
+The TOML file is the single declaration of a model's variables (format in docs/architecture.md).
+Value references are the variables' indices in the file, so the C table, the XML and the FMU agree
+by construction.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+CAUSALITIES = ("parameter", "tunable", "input", "output", "local")
+TYPES = ("Real", "Integer")
+_C_CAUSALITY = {
+    "parameter": "SCMIL_PARAMETER",
+    "tunable": "SCMIL_TUNABLE",
+    "input": "SCMIL_INPUT",
+    "output": "SCMIL_OUTPUT",
+    "local": "SCMIL_LOCAL",
+}
+_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_MODEL_KEYS = {"name", "description", "internal_step", "default_step", "version"}
+_VAR_KEYS = {
+    "name",
+    "causality",
+    "type",
+    "start",
+    "min",
+    "max",
+    "unit",
+    "description",
+    "depends_on",
+}
+
+# Log categories declared in modelDescription.xml; scmil_fmi2.c uses the same names.
+LOG_CATEGORIES = (
+    ("logEvents", "information messages of the FMU (initialization, reset)"),
+    ("logStatusWarning", "messages logged with status fmi2Warning"),
+    ("logStatusDiscard", "messages logged with status fmi2Discard"),
+    ("logStatusError", "messages logged with status fmi2Error (always forwarded)"),
+    ("logStatusFatal", "messages logged with status fmi2Fatal"),
+    ("logStatusPending", "messages logged with status fmi2Pending"),
+    ("logAll", "all messages"),
+)
+
+# SI exponents (kg, m, s, A, K, mol, cd, rad) and factor of the unit symbols a unit string may use.
+_BASE = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+_SYMBOLS: dict[str, tuple[tuple[int, ...], float]] = {
+    "kg": ((1, 0, 0, 0, 0, 0, 0, 0), 1.0),
+    "m": ((0, 1, 0, 0, 0, 0, 0, 0), 1.0),
+    "s": ((0, 0, 1, 0, 0, 0, 0, 0), 1.0),
+    "A": ((0, 0, 0, 1, 0, 0, 0, 0), 1.0),
+    "K": ((0, 0, 0, 0, 1, 0, 0, 0), 1.0),
+    "mol": ((0, 0, 0, 0, 0, 1, 0, 0), 1.0),
+    "cd": ((0, 0, 0, 0, 0, 0, 1, 0), 1.0),
+    "rad": ((0, 0, 0, 0, 0, 0, 0, 1), 1.0),
+    "deg": ((0, 0, 0, 0, 0, 0, 0, 1), math.pi / 180.0),
+    "N": ((1, 1, -2, 0, 0, 0, 0, 0), 1.0),
+    "J": ((1, 2, -2, 0, 0, 0, 0, 0), 1.0),
+    "W": ((1, 2, -3, 0, 0, 0, 0, 0), 1.0),
+    "Pa": ((1, -1, -2, 0, 0, 0, 0, 0), 1.0),
+    "Hz": ((0, 0, -1, 0, 0, 0, 0, 0), 1.0),
+    "V": ((1, 2, -3, -1, 0, 0, 0, 0), 1.0),
+}
+_UNIT_TOKEN = re.compile(r"^([A-Za-z]+)(-?\d+)?$")
+
+
+class ModelDescriptionError(ValueError):
+    """A variables.toml is invalid; the message names the file, the variable and the key."""
+
+
+@dataclass(frozen=True)
+class Variable:
+    name: str
+    causality: str
+    type: str = "Real"
+    start: float = 0.0
+    min: float = -math.inf
+    max: float = math.inf
+    unit: str = ""
+    description: str = ""
+    depends_on: tuple[str, ...] = ()
+
+
+@dataclass
+class ModelInfo:
+    name: str
+    description: str
+    default_step: float
+    internal_step: float | None
+    variables: list[Variable] = field(default_factory=list)
+    source: Path | None = None
+
+    def index(self, name: str) -> int:
+        for i, v in enumerate(self.variables):
+            if v.name == name:
+                return i
+        raise KeyError(name)
+
+
+def unit_exponents(unit: str, where: str = "") -> tuple[tuple[int, ...], float]:
+    """Parse a unit string like ``N.m.s/rad`` or ``m/s2`` into SI exponents and a factor."""
+    exps = [0] * len(_BASE)
+    factor = 1.0
+    parts = unit.split("/")
+    if len(parts) > 2 or not all(parts):
+        raise ModelDescriptionError(f"{where}unit {unit!r}: use 'a.b/c.d' with at most one '/'")
+    for sign, part in zip((1, -1), parts, strict=False):
+        for token in part.split("."):
+            if token == "1":  # dimensionless factor, as in "1/m"
+                continue
+            m = _UNIT_TOKEN.match(token)
+            if not m or m.group(1) not in _SYMBOLS:
+                known = ", ".join(_SYMBOLS)
+                raise ModelDescriptionError(
+                    f"{where}unit {unit!r}: unknown symbol {token!r} (known: {known}; "
+                    "exponents as suffix, e.g. m2, s-2)"
+                )
+            base, f = _SYMBOLS[m.group(1)]
+            p = int(m.group(2) or 1) * sign
+            exps = [e + p * b for e, b in zip(exps, base, strict=True)]
+            factor *= f**p
+    return tuple(exps), factor
+
+
+def _num(value: object, where: str, key: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ModelDescriptionError(f"{where}key '{key}' must be a number, got {value!r}")
+    return float(value)
+
+
+def load(path: Path | str) -> ModelInfo:
+    """Read and validate ``variables.toml``; errors name file, variable and key."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ModelDescriptionError(f"{path}: file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ModelDescriptionError(f"{path}: invalid TOML: {e}") from None
+
+    unknown = set(data) - {"model", "variable"}
+    if unknown:
+        raise ModelDescriptionError(f"{path}: unknown top-level table(s) {sorted(unknown)}")
+    model = data.get("model")
+    if not isinstance(model, dict):
+        raise ModelDescriptionError(f"{path}: missing [model] table")
+    where = f"{path}: [model] "
+    bad = set(model) - _MODEL_KEYS
+    if bad:
+        raise ModelDescriptionError(f"{where}unknown key(s) {sorted(bad)}")
+    name = model.get("name")
+    if not isinstance(name, str) or not _IDENT.match(name):
+        raise ModelDescriptionError(f"{where}key 'name' must be a C identifier, got {name!r}")
+    if "default_step" not in model:
+        raise ModelDescriptionError(f"{where}missing key 'default_step'")
+    default_step = _num(model["default_step"], where, "default_step")
+    internal = model.get("internal_step")
+    internal_step = None if internal is None else _num(internal, where, "internal_step")
+    for key, val in (("default_step", default_step), ("internal_step", internal_step)):
+        if val is not None and not (val > 0 and math.isfinite(val)):
+            raise ModelDescriptionError(f"{where}key '{key}' must be > 0, got {val}")
+
+    raw_vars = data.get("variable")
+    if not isinstance(raw_vars, list) or not raw_vars:
+        raise ModelDescriptionError(f"{path}: no [[variable]] entries")
+    info = ModelInfo(
+        name=name,
+        description=str(model.get("description", "")),
+        default_step=default_step,
+        internal_step=internal_step,
+        source=path,
+    )
+    seen: set[str] = set()
+    for i, rv in enumerate(raw_vars):
+        vname = rv.get("name")
+        where = f"{path}: variable #{i + 1} ({vname!r}) "
+        if not isinstance(vname, str) or not _IDENT.match(vname):
+            raise ModelDescriptionError(f"{where}key 'name' must be a C identifier")
+        if vname in seen:
+            raise ModelDescriptionError(f"{where}key 'name': duplicate variable name")
+        seen.add(vname)
+        bad = set(rv) - _VAR_KEYS
+        if bad:
+            raise ModelDescriptionError(f"{where}unknown key(s) {sorted(bad)}")
+        causality = rv.get("causality")
+        if causality not in CAUSALITIES:
+            raise ModelDescriptionError(
+                f"{where}key 'causality' must be one of {CAUSALITIES}, got {causality!r}"
+            )
+        vtype = rv.get("type", "Real")
+        if vtype not in TYPES:
+            raise ModelDescriptionError(f"{where}key 'type' must be one of {TYPES}, got {vtype!r}")
+        if "start" not in rv and causality in ("parameter", "tunable", "input"):
+            raise ModelDescriptionError(f"{where}missing key 'start' (required for {causality})")
+        start = _num(rv.get("start", 0.0), where, "start")
+        vmin = _num(rv.get("min", -math.inf), where, "min")
+        vmax = _num(rv.get("max", math.inf), where, "max")
+        if not math.isfinite(start):
+            raise ModelDescriptionError(f"{where}key 'start' must be finite")
+        if vmin > vmax:
+            raise ModelDescriptionError(f"{where}key 'min' ({vmin}) is greater than 'max' ({vmax})")
+        if not vmin <= start <= vmax:
+            raise ModelDescriptionError(
+                f"{where}key 'start' ({start}) is outside [min, max] = [{vmin}, {vmax}]"
+            )
+        if vtype == "Integer":
+            for key, val in (("start", start), ("min", vmin), ("max", vmax)):
+                if math.isfinite(val) and val != int(val):
+                    raise ModelDescriptionError(f"{where}key '{key}' must be an integer")
+        unit = rv.get("unit", "")
+        if not isinstance(unit, str):
+            raise ModelDescriptionError(f"{where}key 'unit' must be a string")
+        if unit in ("1", "-"):
+            unit = ""
+        if unit:
+            unit_exponents(unit, where)
+        deps = rv.get("depends_on", [])
+        if "depends_on" in rv and causality != "output":
+            raise ModelDescriptionError(f"{where}key 'depends_on' is only allowed on outputs")
+        if not isinstance(deps, list) or not all(isinstance(d, str) for d in deps):
+            raise ModelDescriptionError(f"{where}key 'depends_on' must be a list of input names")
+        info.variables.append(
+            Variable(
+                name=vname,
+                causality=causality,
+                type=vtype,
+                start=start,
+                min=vmin,
+                max=vmax,
+                unit=unit,
+                description=str(rv.get("description", "")),
+                depends_on=tuple(deps),
+            )
+        )
+    inputs = {v.name for v in info.variables if v.causality == "input"}
+    for v in info.variables:
+        for d in v.depends_on:
+            if d not in inputs:
+                raise ModelDescriptionError(
+                    f"{path}: variable {v.name!r} key 'depends_on': {d!r} is not an input "
+                    f"(inputs: {sorted(inputs)})"
+                )
+    return info
+
+
+def guid(*contents: bytes) -> str:
+    """Deterministic GUID from the given file contents (variables, sources, layer)."""
+    h = hashlib.sha256()
+    for c in contents:
+        h.update(len(c).to_bytes(8, "little"))
+        h.update(c)
+    d = h.hexdigest()
+    return f"{{{d[0:8]}-{d[8:12]}-{d[12:16]}-{d[16:20]}-{d[20:32]}}}"
+
+
+def _c_double(x: float) -> str:
+    if math.isinf(x):
+        return "INFINITY" if x > 0 else "-INFINITY"
+    return repr(float(x))
+
+
+def _c_string(s: str) -> str:
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def variables_h(info: ModelInfo, guid_str: str) -> str:
+    """The generated C header: VR_<name>, SCMIL_N_VARIABLES, SCMIL_MODEL_NAME, SCMIL_GUID, table."""
+    lines = [
+        f"/* Generated by fmus.modeldesc from {info.source.name if info.source else '?'}"
+        " -- do not edit. */",
+        "#ifndef SCMIL_VARIABLES_H",
+        "#define SCMIL_VARIABLES_H",
+        "",
+        "#include <math.h>",
+        '#include "scmil_model.h"',
+        "",
+        f"#define SCMIL_MODEL_NAME {_c_string(info.name)}",
+        f"#define SCMIL_GUID {_c_string(guid_str)}",
+        f"#define SCMIL_N_VARIABLES {len(info.variables)}",
+        f"#define SCMIL_DEFAULT_STEP {_c_double(info.default_step)}",
+    ]
+    if info.internal_step is not None:
+        lines.append(f"#define SCMIL_INTERNAL_STEP {_c_double(info.internal_step)}")
+    lines.append("")
+    for i, v in enumerate(info.variables):
+        lines.append(f"#define VR_{v.name} {i}")
+    lines += [
+        "",
+        "#if defined(__GNUC__)",
+        "#define SCMIL_UNUSED __attribute__((unused))",
+        "#else",
+        "#define SCMIL_UNUSED",
+        "#endif",
+        "",
+        "static const ScmilVariable SCMIL_VARIABLES[SCMIL_N_VARIABLES] SCMIL_UNUSED = {",
+    ]
+    for v in info.variables:
+        ctype = "SCMIL_REAL" if v.type == "Real" else "SCMIL_INTEGER"
+        lines.append(
+            f"    {{{_c_string(v.name)}, {ctype}, {_C_CAUSALITY[v.causality]}, "
+            f"{_c_double(v.start)}, {_c_double(v.min)}, {_c_double(v.max)}}},"
+        )
+    lines += ["};", "", "#endif /* SCMIL_VARIABLES_H */", ""]
+    return "\n".join(lines)
+
+
+def _fmt(x: float, vtype: str) -> str:
+    if vtype == "Integer":
+        return str(int(x))
+    return repr(float(x))
+
+
+def model_description_xml(
+    info: ModelInfo, guid_str: str, source_files: list[str], version: str = ""
+) -> str:
+    """FMI 2.0 co-simulation modelDescription.xml for the model."""
+    q = quoteattr
+    units = sorted({v.unit for v in info.variables if v.unit})
+    out = [
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        "<fmiModelDescription",
+        '  fmiVersion="2.0"',
+        f"  modelName={q(info.name)}",
+        f"  guid={q(guid_str)}",
+        f"  description={q(info.description)}",
+        f"  generationTool={q('scmil ' + version if version else 'scmil')}",
+        '  variableNamingConvention="flat"',
+        '  numberOfEventIndicators="0">',
+        "  <CoSimulation",
+        f"    modelIdentifier={q(info.name)}",
+        '    needsExecutionTool="false"',
+        '    canHandleVariableCommunicationStepSize="true"',
+        '    canInterpolateInputs="false"',
+        '    maxOutputDerivativeOrder="0"',
+        '    canRunAsynchronuously="false"',
+        '    canBeInstantiatedOnlyOncePerProcess="false"',
+        '    canNotUseMemoryManagementFunctions="true"',
+        '    canGetAndSetFMUstate="false"',
+        '    canSerializeFMUstate="false"',
+        '    providesDirectionalDerivative="false">',
+        "    <SourceFiles>",
+    ]
+    out += [f"      <File name={q(f)}/>" for f in source_files]
+    out += ["    </SourceFiles>", "  </CoSimulation>"]
+    if units:
+        out.append("  <UnitDefinitions>")
+        for u in units:
+            exps, factor = unit_exponents(u)
+            attrs = " ".join(f'{b}="{e}"' for b, e in zip(_BASE, exps, strict=True) if e)
+            if factor != 1.0:
+                attrs += f' factor="{factor!r}"'
+            out.append(f"    <Unit name={q(u)}><BaseUnit {attrs}/></Unit>")
+        out.append("  </UnitDefinitions>")
+    out.append("  <LogCategories>")
+    out += [f"    <Category name={q(n)} description={q(d)}/>" for n, d in LOG_CATEGORIES]
+    out.append("  </LogCategories>")
+    out.append(f'  <DefaultExperiment startTime="0" stepSize="{info.default_step!r}"/>')
+    out.append("  <ModelVariables>")
+    for i, v in enumerate(info.variables):
+        discrete = v.type == "Integer"
+        if v.causality in ("parameter", "tunable"):
+            var = "fixed" if v.causality == "parameter" else "tunable"
+            caus, init = "parameter", "exact"
+        elif v.causality == "input":
+            caus, var, init = "input", ("discrete" if discrete else "continuous"), None
+        else:
+            caus, var, init = v.causality, ("discrete" if discrete else "continuous"), "calculated"
+        attrs = f'name={q(v.name)} valueReference="{i}" causality="{caus}" variability="{var}"'
+        if init:
+            attrs += f' initial="{init}"'
+        if v.description:
+            attrs += f" description={q(v.description)}"
+        tattrs = []
+        if v.unit and v.type == "Real":
+            tattrs.append(f"unit={q(v.unit)}")
+        if math.isfinite(v.min):
+            tattrs.append(f'min="{_fmt(v.min, v.type)}"')
+        if math.isfinite(v.max):
+            tattrs.append(f'max="{_fmt(v.max, v.type)}"')
+        if init != "calculated":
+            tattrs.append(f'start="{_fmt(v.start, v.type)}"')
+        out.append(f"    <!-- {i + 1} -->")
+        out.append(f"    <ScalarVariable {attrs}>")
+        out.append(f"      <{v.type} {' '.join(tattrs)}/>")
+        out.append("    </ScalarVariable>")
+    out.append("  </ModelVariables>")
+    out.append("  <ModelStructure>")
+    outputs = [(i, v) for i, v in enumerate(info.variables) if v.causality == "output"]
+    if outputs:
+        out.append("    <Outputs>")
+        for i, v in outputs:
+            deps = " ".join(str(info.index(d) + 1) for d in v.depends_on)
+            kinds = " ".join("dependent" for _ in v.depends_on)
+            extra = f' dependenciesKind="{kinds}"' if v.depends_on else ""
+            out.append(f'      <Unknown index="{i + 1}" dependencies="{deps}"{extra}/>')
+        out.append("    </Outputs>")
+        out.append("    <InitialUnknowns>")
+        out += [f'      <Unknown index="{i + 1}"/>' for i, _ in outputs]
+        out.append("    </InitialUnknowns>")
+    out.append("  </ModelStructure>")
+    out.append("</fmiModelDescription>")
+    return "\n".join(out) + "\n"

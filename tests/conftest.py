@@ -1,0 +1,153 @@
+"""Shared fixtures: the FMUs built once per session, and a thin FMPy loader with a capturing logger.
+
+- ``built_fmus``: ``fmus.build.ensure_built()`` -> {name: Path} for every registered FMU
+  (Vehicle, Steering and SharedController once ``controller.codegen.fmu_spec`` exists).
+- ``plant_fmus``: the same for Vehicle and Steering only (plant tests do not depend on the
+  controller being buildable).
+- ``open_fmu``: factory ``open_fmu(path, name="inst", **start) -> Slave``; the slave is
+  instantiated, initialized with the given start values and freed at test teardown.
+"""
+
+from __future__ import annotations
+
+from ctypes import byref
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import calloc, free
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+from fmpy.logging import addLoggerProxy
+
+from fmus.build import ensure_built
+
+
+@pytest.fixture(scope="session")
+def built_fmus() -> dict[str, Path]:
+    return ensure_built()
+
+
+@pytest.fixture(scope="session")
+def plant_fmus() -> dict[str, Path]:
+    return ensure_built(["Vehicle", "Steering"])
+
+
+@dataclass
+class LogRecord:
+    instance: str
+    status: int
+    category: str
+    message: str
+
+
+class CapturingCallbacks:
+    """fmi2CallbackFunctions whose logger appends to ``records`` (FMPy's proxy formats varargs)."""
+
+    def __init__(self) -> None:
+        self.records: list[LogRecord] = []
+
+        def log(env, instance, status, category, message) -> None:  # noqa: ANN001 (ctypes)
+            self.records.append(
+                LogRecord(
+                    (instance or b"").decode(),
+                    status,
+                    (category or b"").decode(),
+                    (message or b"").decode(),
+                )
+            )
+
+        self._logger = fmi2CallbackLoggerTYPE(log)  # keep a reference: called from C
+        self.struct = fmi2CallbackFunctions()
+        self.struct.logger = self._logger
+        self.struct.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self.struct.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(byref(self.struct))
+
+    def messages(self, min_status: int = 0) -> list[str]:
+        return [r.message for r in self.records if r.status >= min_status]
+
+
+@dataclass
+class Slave:
+    """An FMU2Slave plus name -> value reference, variables and captured log."""
+
+    fmu: FMU2Slave
+    vr: dict[str, int]
+    model_description: object
+    callbacks: CapturingCallbacks
+    time: float = 0.0
+    _freed: bool = field(default=False, repr=False)
+
+    def set(self, **values: float) -> None:
+        self.fmu.setReal([self.vr[k] for k in values], list(values.values()))
+
+    def get(self, *names: str) -> list[float]:
+        return self.fmu.getReal([self.vr[n] for n in names])
+
+    def get1(self, name: str) -> float:
+        return self.fmu.getReal([self.vr[name]])[0]
+
+    def step(self, h: float) -> None:
+        self.fmu.doStep(currentCommunicationPoint=self.time, communicationStepSize=h)
+        self.time += h
+
+    def free(self) -> None:
+        if not self._freed:
+            self._freed = True
+            self.fmu.freeInstance()
+
+
+_EXTRACTED: dict[Path, str] = {}
+
+
+def unzipped(path: Path) -> str:
+    """Extract each FMU once per session (FMPy loads the binary from the extracted folder)."""
+    path = Path(path)
+    if path not in _EXTRACTED:
+        _EXTRACTED[path] = extract(str(path))
+    return _EXTRACTED[path]
+
+
+def make_slave(
+    path: Path, name: str = "inst", initialize: bool = True, start_time: float = 0.0, **start: float
+) -> Slave:
+    md = read_model_description(str(path))
+    fmu = FMU2Slave(
+        guid=md.guid,
+        unzipDirectory=unzipped(path),
+        modelIdentifier=md.coSimulation.modelIdentifier,
+        instanceName=name,
+    )
+    cb = CapturingCallbacks()
+    fmu.instantiate(callbacks=cb.struct)
+    slave = Slave(
+        fmu, {v.name: v.valueReference for v in md.modelVariables}, md, cb, time=start_time
+    )
+    if initialize:
+        fmu.setupExperiment(startTime=start_time)
+        if start:
+            slave.set(**start)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+    return slave
+
+
+@pytest.fixture
+def open_fmu():
+    slaves: list[Slave] = []
+
+    def factory(path: Path, name: str = "inst", initialize: bool = True, **start: float) -> Slave:
+        s = make_slave(path, name, initialize, **start)
+        slaves.append(s)
+        return s
+
+    yield factory
+    for s in slaves:
+        s.free()
