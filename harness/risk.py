@@ -1,0 +1,166 @@
+"""Collision risk: time-to-collision with the left-lane traffic, gaps, and rectangle clearance.
+
+Longitudinal quantities are measured along the road (arc length ``s``), bumper to bumper:
+a vehicle ahead at centre offset ``ds > 0`` has gap ``ds - (L_ego + L_other)/2``; it closes at
+``v_ego - v_other``. A vehicle behind closes at ``v_other - v_ego``. ``TTC = gap / closing``
+when closing > 0, else "no conflict" (``ttc_max``); side by side (gap <= 0) gives TTC = 0.
+``ttc_left`` is the minimum over the vehicles in the overtaking lane (lane 1), whether they
+approach from behind or the ego approaches them from behind.
+
+The clearance between the ego and a vehicle is the Euclidean distance between their oriented
+rectangles (0 when touching), negative when they overlap (minus the penetration depth along
+the axis of least overlap, from the separating-axis test).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from harness.traffic import TrafficVehicle, footprint
+from harness.unit import Port, PythonUnit
+
+Polygon = Sequence[tuple[float, float]]
+
+
+def time_to_collision(
+    ds: float, v_ego: float, v_other: float, l_ego: float, l_other: float, ttc_max: float
+) -> tuple[float, float]:
+    """``(ttc, gap)`` for a vehicle at arc-length offset ``ds`` (positive ahead of the ego)."""
+    half = 0.5 * (l_ego + l_other)
+    if ds >= 0.0:
+        gap, closing = ds - half, v_ego - v_other
+    else:
+        gap, closing = -ds - half, v_other - v_ego
+    if gap <= 0.0:
+        return 0.0, gap
+    if closing <= 0.0:
+        return ttc_max, gap
+    return min(gap / closing, ttc_max), gap
+
+
+def _axes(poly: Polygon) -> list[tuple[float, float]]:
+    out = []
+    for i in range(len(poly)):
+        x0, y0 = poly[i]
+        x1, y1 = poly[(i + 1) % len(poly)]
+        nx, ny = y1 - y0, x0 - x1
+        n = math.hypot(nx, ny)
+        out.append((nx / n, ny / n))
+    return out
+
+
+def _point_segment(p: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
+    ax, ay = a
+    dx, dy = b[0] - ax, b[1] - ay
+    L2 = dx * dx + dy * dy
+    t = 0.0 if L2 == 0.0 else max(0.0, min(1.0, ((p[0] - ax) * dx + (p[1] - ay) * dy) / L2))
+    return math.hypot(p[0] - ax - t * dx, p[1] - ay - t * dy)
+
+
+def polygon_clearance(a: Polygon, b: Polygon) -> float:
+    """Distance between two convex polygons; negative penetration depth when they overlap."""
+    worst = -math.inf
+    for ax_, ay_ in _axes(a) + _axes(b):
+        pa = [x * ax_ + y * ay_ for x, y in a]
+        pb = [x * ax_ + y * ay_ for x, y in b]
+        sep = max(min(pb) - max(pa), min(pa) - max(pb))
+        worst = max(worst, sep)
+    if worst < 0.0:
+        return worst
+    # disjoint convex polygons: the closest pair always involves a vertex of one of them
+    best = math.inf
+    for p, q in ((a, b), (b, a)):
+        for v in p:
+            for i in range(len(q)):
+                best = min(best, _point_segment(v, q[i], q[(i + 1) % len(q)]))
+    return best
+
+
+class RiskUnit(PythonUnit):
+    """``ttc_left``, gaps and clearances of the ego with respect to the traffic.
+
+    Inputs: ego pose ``x, y, psi``, speed ``vx``, arc length ``s`` (from the road unit) and
+    ``<id>_s, <id>_x, <id>_y, <id>_psi, <id>_v`` of every traffic vehicle.
+    Outputs: ``ttc_left`` (s), ``gap_left`` (bumper gap to the left-lane vehicle with the lowest
+    TTC), ``gap_lead`` / ``v_lead`` (nearest vehicle ahead in the ego lane; ``gap_max`` and the
+    ego speed when there is none), ``clearance_left`` (smallest rectangle clearance to the
+    left-lane vehicles), ``clearance_min`` (to any vehicle) and ``collision`` (1 on overlap).
+    """
+
+    feedthrough = True
+
+    def __init__(
+        self,
+        vehicles: Sequence[TrafficVehicle],
+        ego_length: float = 4.7,
+        ego_width: float = 1.85,
+        ttc_max: float = 20.0,
+        gap_max: float = 500.0,
+        name: str = "risk",
+        step_size: float | None = None,
+    ) -> None:
+        self.vehicles = tuple(vehicles)
+        self.ego_length, self.ego_width = float(ego_length), float(ego_width)
+        self.ttc_max, self.gap_max = float(ttc_max), float(gap_max)
+        ins = [
+            Port("x", "m"),
+            Port("y", "m"),
+            Port("psi", "rad"),
+            Port("vx", "m/s", 20.0),
+            Port("s", "m"),
+        ]
+        for v in self.vehicles:
+            ins += [
+                Port(f"{v.id}_s", "m"),
+                Port(f"{v.id}_x", "m"),
+                Port(f"{v.id}_y", "m"),
+                Port(f"{v.id}_psi", "rad"),
+                Port(f"{v.id}_v", "m/s"),
+            ]
+        self.inputs = tuple(ins)
+        self.outputs = (
+            Port("ttc_left", "s", self.ttc_max, "time to collision with the left-lane traffic"),
+            Port("gap_left", "m", self.gap_max, "bumper gap to the most critical left vehicle"),
+            Port("gap_lead", "m", self.gap_max, "bumper gap to the vehicle ahead in the ego lane"),
+            Port("v_lead", "m/s", 0.0, "speed of the vehicle ahead in the ego lane"),
+            Port("clearance_left", "m", self.gap_max, "min rectangle clearance, left lane"),
+            Port("clearance_min", "m", self.gap_max, "min rectangle clearance, any vehicle"),
+            Port("collision", "", 0.0, "1 when the ego overlaps a vehicle"),
+        )
+        self.step_size = step_size
+        super().__init__(name)
+
+    def update(self, t: float) -> None:
+        u, y = self.u, self.y
+        ego = footprint(u["x"], u["y"], u["psi"], self.ego_length, self.ego_width)
+        ttc_l, gap_l, clr_l, clr = self.ttc_max, self.gap_max, self.gap_max, self.gap_max
+        gap_lead, v_lead = self.gap_max, u["vx"]
+        s_ego, v_ego = u["s"], u["vx"]
+        for v in self.vehicles:
+            ds = u[f"{v.id}_s"] - s_ego
+            ttc, gap = time_to_collision(
+                ds, v_ego, u[f"{v.id}_v"], self.ego_length, v.length, self.ttc_max
+            )
+            # only vehicles near enough can overlap: skip the polygon test for the others
+            if abs(ds) < 0.5 * (self.ego_length + v.length) + 10.0:
+                c = polygon_clearance(
+                    ego,
+                    footprint(u[f"{v.id}_x"], u[f"{v.id}_y"], u[f"{v.id}_psi"], v.length, v.width),
+                )
+            else:
+                c = min(self.gap_max, abs(ds) - 0.5 * (self.ego_length + v.length))
+            clr = min(clr, c)
+            if v.lane == 1:
+                clr_l = min(clr_l, c)
+                if ttc < ttc_l or (ttc == ttc_l and abs(gap) < abs(gap_l)):
+                    ttc_l, gap_l = ttc, gap
+            elif v.lane == 0 and ds > 0.0 and gap < gap_lead:
+                gap_lead, v_lead = gap, u[f"{v.id}_v"]
+        y["ttc_left"] = ttc_l
+        y["gap_left"] = gap_l
+        y["gap_lead"] = gap_lead
+        y["v_lead"] = v_lead
+        y["clearance_left"] = clr_l
+        y["clearance_min"] = clr
+        y["collision"] = 1.0 if clr < 0.0 else 0.0

@@ -1,0 +1,118 @@
+"""Traffic: kinematic vehicles driving along lane centres with a speed profile.
+
+Each vehicle is a point moving along the road's arc length ``s`` at the speed of its profile
+(piecewise linear in time, held after the last point), at the lateral offset of its lane's
+centre. Its global pose follows from the road geometry; its footprint is a rectangle of the
+given length and width centred on that pose (used by :mod:`harness.risk`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from harness.road import Road
+from harness.unit import Port, PythonUnit
+
+
+@dataclass(frozen=True)
+class TrafficVehicle:
+    """A traffic vehicle. ``gap`` is its initial arc-length offset from the ego's centre
+    (positive ahead); ``speed_profile`` is ``((t0, v0), (t1, v1), ...)`` with increasing times."""
+
+    id: str
+    lane: int
+    gap: float
+    speed_profile: tuple[tuple[float, float], ...]
+    length: float = 4.7
+    width: float = 1.85
+
+    def speed(self, t: float) -> float:
+        prof = self.speed_profile
+        if t <= prof[0][0]:
+            return prof[0][1]
+        for (t0, v0), (t1, v1) in zip(prof, prof[1:], strict=False):
+            if t <= t1:
+                return v0 + (v1 - v0) * (t - t0) / (t1 - t0)
+        return prof[-1][1]
+
+    def distance(self, t0: float, t1: float) -> float:
+        """Arc length travelled between ``t0`` and ``t1`` (exact for the linear profile)."""
+        # integrate the piecewise-linear profile exactly: split at its breakpoints
+        cuts = [t0] + [tp for tp, _ in self.speed_profile if t0 < tp < t1] + [t1]
+        return sum(
+            0.5 * (self.speed(a) + self.speed(b)) * (b - a)
+            for a, b in zip(cuts, cuts[1:], strict=False)
+        )
+
+
+class TrafficUnit(PythonUnit):
+    """Outputs ``<id>_s, <id>_d, <id>_x, <id>_y, <id>_psi, <id>_v`` for every vehicle.
+
+    No inputs: the vehicles follow their profiles whatever the ego does (no reaction model).
+    ``s0_ego`` is the ego's initial arc length, the origin of the initial gaps.
+    """
+
+    feedthrough = False
+
+    def __init__(
+        self,
+        road: Road,
+        vehicles: Sequence[TrafficVehicle],
+        s0_ego: float = 0.0,
+        name: str = "traffic",
+        step_size: float | None = None,
+    ) -> None:
+        self.road = road
+        self.vehicles = tuple(vehicles)
+        self.s0_ego = float(s0_ego)
+        outs: list[Port] = []
+        for v in self.vehicles:
+            outs += [
+                Port(f"{v.id}_s", "m", description=f"{v.id}: arc length"),
+                Port(f"{v.id}_d", "m", description=f"{v.id}: lateral offset from ego lane"),
+                Port(f"{v.id}_x", "m"),
+                Port(f"{v.id}_y", "m"),
+                Port(f"{v.id}_psi", "rad"),
+                Port(f"{v.id}_v", "m/s", description=f"{v.id}: speed"),
+            ]
+        self.inputs = ()
+        self.outputs = tuple(outs)
+        self.step_size = step_size
+        super().__init__(name)
+        self._t0 = 0.0
+        self._s = [0.0] * len(self.vehicles)
+
+    def initialize(self, t0: float) -> None:
+        self._t0 = t0
+        self._s = [self.s0_ego + v.gap for v in self.vehicles]
+        self._publish(t0)
+
+    def _publish(self, t: float) -> None:
+        y = self.y
+        for v, s in zip(self.vehicles, self._s, strict=True):
+            d = self.road.lane_center(v.lane)
+            gx, gy, gpsi = self.road.to_global(s, d)
+            y[f"{v.id}_s"] = s
+            y[f"{v.id}_d"] = d
+            y[f"{v.id}_x"] = gx
+            y[f"{v.id}_y"] = gy
+            y[f"{v.id}_psi"] = gpsi
+            y[f"{v.id}_v"] = v.speed(t)
+
+    def step(self, t: float, h: float) -> None:
+        self._s = [s + v.distance(t, t + h) for v, s in zip(self.vehicles, self._s, strict=True)]
+        self._publish(t + h)
+
+
+def footprint(
+    x: float, y: float, psi: float, length: float, width: float
+) -> list[tuple[float, float]]:
+    """Corners (counter-clockwise) of a rectangle centred on ``(x, y)`` heading ``psi``."""
+    c, s = math.cos(psi), math.sin(psi)
+    hl, hw = 0.5 * length, 0.5 * width
+    return [
+        (x + c * a - s * b, y + s * a + c * b)
+        for a, b in ((hl, hw), (-hl, hw), (-hl, -hw), (hl, -hw))
+    ]
