@@ -1,1 +1,1 @@
-"""scmil controller: MPC formulation, LoHA, fuzzy arbitration, C code generation, Python reference."""
+"""scmil controller: MPC (CasADi), LoHA, fuzzy arbitration, C code generation, Python reference."""

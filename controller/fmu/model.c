@@ -1,0 +1,140 @@
+/*
+ * model.c -- SharedController: the scmil_model.h contract around the CasADi-generated step.
+ *
+ * One doStep(t, h) = one controller step with period h (the harness calls it every
+ * communication step, Ts_ctrl): sample the inputs at t, run
+ *     scmil_ctrl_pre  (QP data, warm start)   -> scmil_ctrl_qp (qrqp)   -> scmil_ctrl_post
+ * and publish the outputs, which then hold over the next step (the controller has no direct
+ * feedthrough: its outputs at t + h come from the inputs at t). controller/reference.py does
+ * exactly the same from Python. All memory lives in the instance state (no malloc, no globals
+ * except the thread-local qrqp iteration count inserted by controller/codegen.py).
+ */
+#define _POSIX_C_SOURCE 199309L /* clock_gettime under -std=c99 */
+#include <math.h>
+#include <string.h>
+#include <time.h>
+
+#include "scmil_model.h"
+#include "variables.h"
+#include "controller_layout.h"
+#include "scmil_ctrl_gen.h"
+
+#if defined(__GNUC__) || defined(__clang__)
+extern __thread long long scmil_ctrl_qp_iterations;
+#else
+extern long long scmil_ctrl_qp_iterations;
+#endif
+
+typedef struct {
+    double s[CTRL_NS], s_next[CTRL_NS];
+    double u[CTRL_NU], p[CTRL_NP], y[CTRL_NY], dt;
+    /* QP data from pre, solution from qp */
+    double h[CTRL_N * CTRL_N], g[CTRL_N], lba[CTRL_N], uba[CTRL_N], lbx[CTRL_N], ubx[CTRL_N];
+    double x0[CTRL_N], lam_x0[CTRL_N], lam_a0[CTRL_N], aux[CTRL_NAUX];
+    double U[CTRL_N], cost, lam_a[CTRL_N], lam_x[CTRL_N], qp_ok;
+    /* CasADi workspace */
+    const casadi_real *arg[CTRL_SZ_ARG];
+    casadi_real *res[CTRL_SZ_RES];
+    casadi_int iw[CTRL_SZ_IW > 0 ? CTRL_SZ_IW : 1];
+    casadi_real w[CTRL_SZ_W > 0 ? CTRL_SZ_W : 1];
+} CtrlState;
+
+const size_t scmil_model_state_size = sizeof(CtrlState);
+
+static double now_s(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+static void gather(ScmilContext *ctx, CtrlState *st) {
+    for (int i = 0; i < CTRL_NU; ++i) st->u[i] = ctx->v[CTRL_U_VR[i]];
+    for (int i = 0; i < CTRL_NP; ++i) st->p[i] = ctx->v[CTRL_P_VR[i]];
+}
+
+static void publish(ScmilContext *ctx, const CtrlState *st) {
+    double *v = ctx->v;
+    v[VR_T_assist] = st->y[CTRL_Y_T_assist];
+    v[VR_LoHA] = st->y[CTRL_Y_LoHA];
+    v[VR_LoSA] = st->y[CTRL_Y_LoSA];
+    v[VR_T_mpc] = st->y[CTRL_Y_T_mpc];
+    v[VR_T_loha] = st->y[CTRL_Y_T_loha];
+    v[VR_theta_ref] = st->y[CTRL_Y_theta_ref];
+    v[VR_mpc_status] = st->y[CTRL_Y_mpc_status];
+    v[VR_de_y_dt] = st->y[CTRL_Y_de_y_dt];
+}
+
+int scmil_model_initialize(ScmilContext *ctx, double t0) {
+    CtrlState *st = (CtrlState *)ctx->state;
+    (void)t0;
+    gather(ctx, st);
+    st->arg[0] = st->u;
+    st->arg[1] = st->p;
+    st->res[0] = st->y;
+    st->res[1] = st->s;
+    if (scmil_ctrl_init(st->arg, st->res, st->iw, st->w, 0) != 0) {
+        scmil_log_error(ctx, "SharedController: generated init function failed");
+        return 1;
+    }
+    publish(ctx, st);
+    ctx->v[VR_mpc_iterations] = 0;
+    ctx->v[VR_solve_time] = 0;
+    ctx->v[VR_step_time] = 0;
+    return 0;
+}
+
+int scmil_model_update_outputs(ScmilContext *ctx) {
+    (void)ctx; /* outputs hold between steps: nothing depends directly on the inputs */
+    return 0;
+}
+
+int scmil_model_do_step(ScmilContext *ctx, double t, double h) {
+    CtrlState *st = (CtrlState *)ctx->state;
+    double t_start, t_qp0, t_qp1;
+    int rc;
+    if (h > CTRL_TS * (1.0 + 1e-9)) {
+        scmil_log_error(ctx, "SharedController: doStep h = %g s at t = %g s is longer than the MPC "
+                        "step Ts = %g s; call it at the controller period", h, t, CTRL_TS);
+        return 1;
+    }
+    t_start = now_s();
+    gather(ctx, st);
+    st->dt = h;
+
+    /* pre(u, dt, p, s) -> h, g, lba, uba, lbx, ubx, x0, lam_x0, lam_a0, aux */
+    st->arg[0] = st->u; st->arg[1] = &st->dt; st->arg[2] = st->p; st->arg[3] = st->s;
+    st->res[0] = st->h; st->res[1] = st->g; st->res[2] = st->lba; st->res[3] = st->uba;
+    st->res[4] = st->lbx; st->res[5] = st->ubx; st->res[6] = st->x0; st->res[7] = st->lam_x0;
+    st->res[8] = st->lam_a0; st->res[9] = st->aux;
+    if (scmil_ctrl_pre(st->arg, st->res, st->iw, st->w, 0) != 0) {
+        scmil_log_error(ctx, "SharedController: generated pre function failed at t = %g", t);
+        return 1;
+    }
+
+    /* qp(h, g, a, lba, uba, lbx, ubx, x0, lam_x0, lam_a0, q, p) -> x, cost, lam_a, lam_x */
+    st->arg[0] = st->h; st->arg[1] = st->g; st->arg[2] = CTRL_A_NZ; st->arg[3] = st->lba;
+    st->arg[4] = st->uba; st->arg[5] = st->lbx; st->arg[6] = st->ubx; st->arg[7] = st->x0;
+    st->arg[8] = st->lam_x0; st->arg[9] = st->lam_a0; st->arg[10] = 0; st->arg[11] = 0;
+    st->res[0] = st->U; st->res[1] = &st->cost; st->res[2] = st->lam_a; st->res[3] = st->lam_x;
+    scmil_ctrl_qp_iterations = 0;
+    t_qp0 = now_s();
+    rc = scmil_ctrl_qp(st->arg, st->res, st->iw, st->w, 0);
+    t_qp1 = now_s();
+    st->qp_ok = (rc == 0) ? 1.0 : 0.0;
+
+    /* post(u, dt, p, s, aux, U, lam_x, lam_a, qp_ok) -> y, s_next */
+    st->arg[0] = st->u; st->arg[1] = &st->dt; st->arg[2] = st->p; st->arg[3] = st->s;
+    st->arg[4] = st->aux; st->arg[5] = st->U; st->arg[6] = st->lam_x; st->arg[7] = st->lam_a;
+    st->arg[8] = &st->qp_ok;
+    st->res[0] = st->y; st->res[1] = st->s_next;
+    if (scmil_ctrl_post(st->arg, st->res, st->iw, st->w, 0) != 0) {
+        scmil_log_error(ctx, "SharedController: generated post function failed at t = %g", t);
+        return 1;
+    }
+    memcpy(st->s, st->s_next, sizeof st->s);
+    publish(ctx, st);
+    ctx->v[VR_mpc_iterations] = (double)scmil_ctrl_qp_iterations;
+    ctx->v[VR_solve_time] = t_qp1 - t_qp0;
+    ctx->v[VR_step_time] = now_s() - t_start;
+    return 0;
+}

@@ -1,0 +1,175 @@
+"""Fuzzy arbitration (LoHA, LoSA) from the data file controller/arbitration.toml.
+
+The file is validated here and turned into CasADi expressions (zero-order Sugeno: min-AND,
+weighted average of singleton consequents), which the code generation puts into the C step.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+
+ARBITRATION_FILE = Path(__file__).with_name("arbitration.toml")
+INPUTS = ("e_y", "de_y", "T_driver", "ttc_left")
+OUTPUTS = ("LoHA", "LoSA")
+_SHAPES = {"left": 2, "right": 2, "trapezoid": 4, "triangle": 3}
+#: T_driver row keys of the tables, in the order of the T_driver terms
+_ROWS = ("zero", "nonzero")
+
+
+@dataclass(frozen=True)
+class Term:
+    shape: str
+    points: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Rule:
+    """IF e_y IS a AND de_y IS b AND T_driver IS c AND ttc_left IS d THEN LoHA IS h, LoSA IS s."""
+
+    antecedent: tuple[str, str, str, str]  # term names, one per INPUTS entry
+    consequent: dict[str, str]  # output name -> term name
+
+
+@dataclass(frozen=True)
+class Arbitration:
+    e0: float
+    inputs: dict[str, dict[str, Term]]
+    outputs: dict[str, dict[str, float]]
+    rules: tuple[Rule, ...]
+    source: Path
+
+
+def _err(path: Path, where: str, msg: str) -> ValueError:
+    return ValueError(f"{path}: {where}: {msg}")
+
+
+def load_arbitration(path: Path | str = ARBITRATION_FILE) -> Arbitration:
+    """Read and validate the arbitration data file; errors name the file and the entry."""
+    path = Path(path)
+    with path.open("rb") as f:
+        data = tomllib.load(f)
+    try:
+        e0 = float(data["derived"]["e0"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise _err(path, "[derived] e0", "missing or not a number") from exc
+    if not e0 > 0:
+        raise _err(path, "[derived] e0", "must be > 0")
+
+    inputs: dict[str, dict[str, Term]] = {}
+    for name in INPUTS:
+        raw = data.get("inputs", {}).get(name)
+        if not isinstance(raw, dict) or not isinstance(raw.get("terms"), dict) or not raw["terms"]:
+            raise _err(path, f"[inputs.{name}]", "missing, or has no terms")
+        terms: dict[str, Term] = {}
+        for tname, t in raw["terms"].items():
+            where = f"[inputs.{name}] terms.{tname}"
+            shape = t.get("shape") if isinstance(t, dict) else None
+            if shape not in _SHAPES:
+                raise _err(path, where, f"shape {shape!r} is not one of {sorted(_SHAPES)}")
+            pts = t.get("points")
+            if not isinstance(pts, list) or len(pts) != _SHAPES[shape]:
+                raise _err(path, where, f"{shape} needs {_SHAPES[shape]} points, got {pts!r}")
+            pts_f = tuple(float(x) for x in pts)
+            if not all(math.isfinite(x) for x in pts_f):
+                raise _err(path, where, "points must be finite")
+            if any(b <= a for a, b in zip(pts_f, pts_f[1:], strict=False)) and shape != "trapezoid":
+                raise _err(path, where, "points must be strictly increasing")
+            if shape == "trapezoid" and not (pts_f[0] < pts_f[1] <= pts_f[2] < pts_f[3]):
+                raise _err(path, where, "trapezoid needs a < b <= c < d")
+            terms[tname] = Term(shape, pts_f)
+        inputs[name] = terms
+    if tuple(inputs["T_driver"]) != _ROWS:
+        raise _err(path, "[inputs.T_driver]", f"terms must be exactly {list(_ROWS)} (table rows)")
+    if set(inputs["ttc_left"]) != {"High", "Low"}:
+        raise _err(path, "[inputs.ttc_left]", "terms must be High and Low (the two tables)")
+
+    outputs: dict[str, dict[str, float]] = {}
+    for name in OUTPUTS:
+        raw = data.get("outputs", {}).get(name, {}).get("terms")
+        if not isinstance(raw, dict) or not raw:
+            raise _err(path, f"[outputs.{name}]", "missing terms")
+        vals = {k: float(v) for k, v in raw.items()}
+        if not all(0.0 <= v <= 1.0 for v in vals.values()):
+            raise _err(path, f"[outputs.{name}]", "singletons must be in [0, 1]")
+        outputs[name] = vals
+
+    tables = data.get("tables", {})
+    cols = tables.get("columns")
+    if not isinstance(cols, list) or not cols:
+        raise _err(path, "[tables] columns", "missing")
+    for c in cols:
+        if (not isinstance(c, list) or len(c) != 2 or c[0] not in inputs["e_y"]
+                or c[1] not in inputs["de_y"]):
+            raise _err(path, "[tables] columns", f"{c!r} is not an (e_y term, de_y term) pair")
+    if len({tuple(c) for c in cols}) != len(inputs["e_y"]) * len(inputs["de_y"]):
+        raise _err(path, "[tables] columns", "must list every (e_y, de_y) pair exactly once")
+
+    rules: list[Rule] = []
+    for risk in inputs["ttc_left"]:
+        tab = tables.get(risk)
+        if not isinstance(tab, dict):
+            raise _err(path, f"[tables.{risk}]", "missing")
+        for row in _ROWS:
+            cons: list[dict[str, str]] = [{} for _ in cols]
+            for out in OUTPUTS:
+                cells = tab.get(out, {}).get(row)
+                where = f"[tables.{risk}] {out}.{row}"
+                if not isinstance(cells, list) or len(cells) != len(cols):
+                    raise _err(path, where, f"needs {len(cols)} cells")
+                for i, cell in enumerate(cells):
+                    if cell not in outputs[out]:
+                        raise _err(path, where, f"cell {i + 1} = {cell!r} is not a term of {out}")
+                    cons[i][out] = cell
+            for (ey, dey), c in zip(cols, cons, strict=True):
+                rules.append(Rule((ey, dey, row, risk), c))
+    return Arbitration(e0, inputs, outputs, tuple(rules), path)
+
+
+def membership(term: Term, x: ca.SX | float) -> ca.SX:
+    """Membership degree of ``x`` in ``term`` (piecewise linear, in [0, 1])."""
+    p = term.points
+    if term.shape == "left":
+        return ca.fmin(1, ca.fmax(0, (p[1] - x) / (p[1] - p[0])))
+    if term.shape == "right":
+        return ca.fmin(1, ca.fmax(0, (x - p[0]) / (p[1] - p[0])))
+    if term.shape == "triangle":
+        return ca.fmax(0, ca.fmin((x - p[0]) / (p[1] - p[0]), (p[2] - x) / (p[2] - p[1])))
+    rise = (x - p[0]) / (p[1] - p[0])
+    fall = (p[3] - x) / (p[3] - p[2])
+    return ca.fmax(0, ca.fmin(1, ca.fmin(rise, fall)))
+
+
+def away_speed(e_y: ca.SX, dey_dt: ca.SX, e0: float) -> ca.SX:
+    """Speed away from the reference: de_y/dt * sign(e_y), smoothed over |e_y| < ~e0."""
+    return dey_dt * e_y / ca.sqrt(e_y * e_y + e0 * e0)
+
+
+def crisp_inputs(arb: Arbitration, e_y, dey_dt, T_driver, ttc_left) -> tuple:
+    """The values the membership functions are evaluated on, in INPUTS order."""
+    return (ca.fabs(e_y), away_speed(e_y, dey_dt, arb.e0), ca.fabs(T_driver), ttc_left)
+
+
+def arbitrate(arb: Arbitration, e_y, dey_dt, T_driver, ttc_left) -> tuple[ca.SX, ca.SX]:
+    """(LoHA, LoSA) as CasADi expressions of the four arbitration inputs."""
+    xs = crisp_inputs(arb, e_y, dey_dt, T_driver, ttc_left)
+    mu = {
+        name: {t: membership(term, x) for t, term in arb.inputs[name].items()}
+        for name, x in zip(INPUTS, xs, strict=True)
+    }
+    num = {o: 0 for o in OUTPUTS}
+    den = 0
+    for rule in arb.rules:
+        w = mu[INPUTS[0]][rule.antecedent[0]]
+        for name, t in zip(INPUTS[1:], rule.antecedent[1:], strict=True):
+            w = ca.fmin(w, mu[name][t])
+        den = den + w
+        for o in OUTPUTS:
+            num[o] = num[o] + w * arb.outputs[o][rule.consequent[o]]
+    # overlapping partitions guarantee den > 0; the floor only protects against a bad file
+    den = ca.fmax(den, 1e-12)
+    return num["LoHA"] / den, num["LoSA"] / den

@@ -1,0 +1,87 @@
+"""Load and check controller/params.toml (MPC structure, nominal model, tunables)."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+PARAMS_FILE = Path(__file__).with_name("params.toml")
+
+#: the names each table must hold, in the order they are packed into the parameter vector
+STRUCTURE_KEYS = ("N", "Ts", "Ts_ctrl", "qp_max_iter", "qp_tol")
+MODEL_KEYS = ("m", "Iz", "lf", "lr", "Cf", "Cr", "J", "B", "ratio", "trail", "vx_min")
+TUNABLE_KEYS = (
+    "controller_enabled", "w_ey", "w_epsi", "w_vy", "w_r", "w_omega", "w_T", "w_dT",
+    "T_max", "dT_max", "K_max", "losa_rate_down", "losa_rate_up", "dey_tau",
+    "fallback_hold", "fallback_ramp",
+)
+#: tunables that may be zero (weights, the enable flag); all others must be > 0
+_MAY_BE_ZERO = {"controller_enabled", "w_vy", "w_r", "w_omega", "w_T", "w_dT", "K_max"}
+
+
+@dataclass(frozen=True)
+class Params:
+    N: int
+    Ts: float
+    Ts_ctrl: float
+    qp_max_iter: int
+    qp_tol: float
+    model: dict[str, float]
+    tunable: dict[str, float]
+    source: Path
+
+    @property
+    def values(self) -> dict[str, float]:
+        """All model + tunable values by name, in parameter-vector order."""
+        return {**self.model, **self.tunable}
+
+
+def _table(data: dict, key: str, names: tuple[str, ...], where: Path) -> dict[str, float]:
+    if key not in data or not isinstance(data[key], dict):
+        raise ValueError(f"{where}: missing table [{key}]")
+    tab = data[key]
+    missing = [n for n in names if n not in tab]
+    extra = [n for n in tab if n not in names]
+    if missing or extra:
+        raise ValueError(f"{where}: [{key}] missing {missing} / unknown {extra}")
+    out: dict[str, float] = {}
+    for n in names:
+        v = tab[n]
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ValueError(f"{where}: [{key}] {n} = {v!r} is not a finite number")
+        out[n] = float(v)
+    return out
+
+
+def load_params(path: Path | str = PARAMS_FILE) -> Params:
+    """Read and validate a params file; raise ValueError naming the file and key on bad input."""
+    path = Path(path)
+    with path.open("rb") as f:
+        data = tomllib.load(f)
+    st = _table(data, "structure", STRUCTURE_KEYS, path)
+    model = _table(data, "model", MODEL_KEYS, path)
+    tun = _table(data, "tunable", TUNABLE_KEYS, path)
+    if st["N"] != int(st["N"]) or not 2 <= st["N"] <= 200:
+        raise ValueError(f"{path}: [structure] N = {st['N']} must be an integer in [2, 200]")
+    if st["qp_max_iter"] != int(st["qp_max_iter"]) or st["qp_max_iter"] < 1:
+        raise ValueError(f"{path}: [structure] qp_max_iter must be a positive integer")
+    for k in ("Ts", "Ts_ctrl", "qp_tol"):
+        if st[k] <= 0:
+            raise ValueError(f"{path}: [structure] {k} = {st[k]} must be > 0")
+    if st["Ts_ctrl"] > st["Ts"]:
+        raise ValueError(f"{path}: [structure] Ts_ctrl = {st['Ts_ctrl']} must be <= Ts")
+    for k, v in model.items():
+        if v <= 0:
+            raise ValueError(f"{path}: [model] {k} = {v} must be > 0")
+    for k, v in tun.items():
+        if v < 0 or (v == 0 and k not in _MAY_BE_ZERO):
+            bound = ">= 0" if k in _MAY_BE_ZERO else "> 0"
+            raise ValueError(f"{path}: [tunable] {k} = {v} must be {bound}")
+    if tun["controller_enabled"] not in (0.0, 1.0):
+        raise ValueError(f"{path}: [tunable] controller_enabled must be 0 or 1")
+    return Params(
+        N=int(st["N"]), Ts=st["Ts"], Ts_ctrl=st["Ts_ctrl"], qp_max_iter=int(st["qp_max_iter"]),
+        qp_tol=st["qp_tol"], model=model, tunable=tun, source=path,
+    )

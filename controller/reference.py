@@ -1,0 +1,80 @@
+"""Python reference of the controller step: the same CasADi Functions the FMU's C is generated
+from, called in the same order with the same state handling as controller/fmu/model.c.
+
+    ref = ControllerReference()             # params.toml + arbitration.toml
+    y0 = ref.initialize(inputs)             # dict of input values at t0 -> outputs
+    y = ref.step(inputs, dt)                # one controller step -> outputs (dict)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from controller import fuzzy, step
+from controller.params import PARAMS_FILE, load_params
+
+#: outputs of one step: the post Function's, plus the solver's iteration count and success
+STEP_OUTPUTS = step.OUTPUT_NAMES + ("mpc_iterations",)
+
+
+class ControllerReference:
+    def __init__(
+        self,
+        params_file: Path | str = PARAMS_FILE,
+        arbitration_file: Path | str = fuzzy.ARBITRATION_FILE,
+        functions: step.ControllerFunctions | None = None,
+    ) -> None:
+        self.params = load_params(params_file)
+        self.fn = functions or step.build(self.params, fuzzy.load_arbitration(arbitration_file))
+        self.input_names = step.input_names(self.params.N)
+        self.p = np.array([self.params.values[n] for n in step.PARAM_NAMES], dtype=float)
+        self.s = np.zeros(step.StateLayout(self.params.N).size)
+        self.last_qp: dict | None = None
+
+    def set_parameter(self, name: str, value: float) -> None:
+        """Change a model or tunable parameter (as the FMU's fmi2SetReal would)."""
+        if name not in step.PARAM_NAMES:
+            raise KeyError(f"unknown controller parameter {name!r}")
+        self.p[step.PARAM_NAMES.index(name)] = float(value)
+
+    def _u(self, inputs: Mapping[str, float]) -> np.ndarray:
+        missing = [n for n in self.input_names if n not in inputs]
+        if missing:
+            raise KeyError(f"controller inputs missing: {missing}")
+        u = np.array([float(inputs[n]) for n in self.input_names])
+        if not np.all(np.isfinite(u)):
+            bad = [n for n, x in zip(self.input_names, u, strict=True) if not np.isfinite(x)]
+            raise ValueError(f"controller inputs not finite: {bad}")
+        return u
+
+    def initialize(self, inputs: Mapping[str, float]) -> dict[str, float]:
+        y, s = self.fn.init(self._u(inputs), self.p)
+        self.s = np.array(s, dtype=float).ravel()
+        out = dict(zip(step.OUTPUT_NAMES, np.array(y, dtype=float).ravel(), strict=True))
+        out["mpc_iterations"] = 0.0
+        return out
+
+    def step(self, inputs: Mapping[str, float], dt: float) -> dict[str, float]:
+        u = self._u(inputs)
+        qp_in = self.fn.pre(u=u, dt=dt, p=self.p, s=self.s)
+        sol = self.fn.qp(
+            h=qp_in["h"], g=qp_in["g"], a=self._a(), lba=qp_in["lba"], uba=qp_in["uba"],
+            lbx=qp_in["lbx"], ubx=qp_in["ubx"], x0=qp_in["x0"], lam_x0=qp_in["lam_x0"],
+            lam_a0=qp_in["lam_a0"],
+        )
+        stats = self.fn.qp.stats()
+        self.last_qp = {"in": qp_in, "sol": sol, "stats": stats}
+        res = self.fn.post(
+            u=u, dt=dt, p=self.p, s=self.s, aux=qp_in["aux"], U=sol["x"], lam_x=sol["lam_x"],
+            lam_a=sol["lam_a"], qp_ok=1.0 if stats["success"] else 0.0,
+        )
+        self.s = np.array(res["s_next"], dtype=float).ravel()
+        out = dict(zip(step.OUTPUT_NAMES, np.array(res["y"], dtype=float).ravel(), strict=True))
+        out["mpc_iterations"] = float(stats["iter_count"])
+        return out
+
+    def _a(self) -> np.ndarray:
+        return step.rate_matrix(self.params.N)

@@ -1,0 +1,262 @@
+"""The whole controller step as CasADi Functions: the same Functions are code-generated into the
+FMU (controller/codegen.py) and evaluated from Python (controller/reference.py).
+
+One step at time t with period dt (= the FMU's communication step h):
+
+1. ``pre(u, dt, p, s)``: de_y/dt filter, condensed QP (H, g, bounds, rate rows), warm start
+   (previous plan shifted by dt/Ts, previous multipliers), and the row that maps the plan to the
+   predicted steering-wheel angle ``theta_ref``.
+2. ``qp``: the qrqp solver (a CasADi conic Function) on that QP.
+3. ``post(u, dt, p, s, aux, U, lam_x, lam_a, qp_ok)``: fallback on failure, arbitration
+   (LoHA, LoSA), LoSA rate limit, LoHA torque, assist torque and saturation, next state.
+
+``init(u, p)`` gives the outputs and state at t0 (arbitration only, zero torques).
+
+Vector layouts are fixed here (INPUT_NAMES, OUTPUT_NAMES, state_layout) and shared with the C
+wrapper through the generated header ``controller_layout.h``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from controller import fuzzy, prediction_model
+from controller.params import MODEL_KEYS, TUNABLE_KEYS, Params
+
+#: measured inputs, then the curvature preview kappa_preview_1..N (curvature at time k*Ts ahead)
+BASE_INPUTS = ("e_y", "e_psi", "kappa", "vx", "vy", "r", "theta", "omega", "T_driver", "ttc_left")
+#: outputs computed by ``post``/``init`` (mpc_iterations and solve_time come from the caller)
+OUTPUT_NAMES = ("T_assist", "LoHA", "LoSA", "T_mpc", "T_loha", "theta_ref", "mpc_status", "de_y_dt")
+PARAM_NAMES = MODEL_KEYS + TUNABLE_KEYS
+
+#: mpc_status values
+STATUS_OK = 0
+STATUS_HOLD = 1  # QP failed (or non-finite): following the previous plan, shifted
+STATUS_RAMP = 2  # QP failed for longer than fallback_hold: T_mpc ramps to zero
+
+
+def input_names(N: int) -> tuple[str, ...]:
+    return BASE_INPUTS + tuple(f"kappa_preview_{k}" for k in range(1, N + 1))
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """Offsets into the state vector: plan U (N), lam_x (N), lam_a (N), then scalars."""
+
+    N: int
+
+    @property
+    def scalars(self) -> tuple[str, ...]:
+        return ("T_prev", "losa_prev", "ey_prev", "dey", "fail_time")
+
+    def index(self, name: str) -> int:
+        return 3 * self.N + self.scalars.index(name)
+
+    @property
+    def size(self) -> int:
+        return 3 * self.N + len(self.scalars)
+
+
+@dataclass(frozen=True)
+class ControllerFunctions:
+    params: Params
+    init: ca.Function
+    pre: ca.Function
+    qp: ca.Function
+    post: ca.Function
+    n_aux: int
+
+    @property
+    def N(self) -> int:
+        return self.params.N
+
+
+def rate_matrix(N: int) -> ca.DM:
+    """Rows of the rate constraints: T_0 and T_k - T_(k-1) (lower bidiagonal, constant)."""
+    return ca.sparsify(ca.DM(np.eye(N) - np.eye(N, k=-1)))
+
+
+def _shift(U: ca.SX, a: ca.SX) -> ca.SX:
+    """Plan advanced by a fraction a = dt/Ts of a step (linear interpolation, last repeated)."""
+    nxt = ca.vertcat(U[1:], U[-1])
+    return (1 - a) * U + a * nxt
+
+
+def _sat(x, lim):
+    return ca.fmin(lim, ca.fmax(-lim, x))
+
+
+def build(
+    params: Params, arb: fuzzy.Arbitration, qp_max_iter: int | None = None
+) -> ControllerFunctions:
+    """Build the step Functions for a params file and an arbitration file.
+
+    ``qp_max_iter`` overrides the iteration limit (tests force failures with it).
+    """
+    N, Ts = params.N, params.Ts
+    names_in = input_names(N)
+    u = ca.SX.sym("u", len(names_in))
+    U_in = {n: u[i] for i, n in enumerate(names_in)}
+    p = ca.SX.sym("p", len(PARAM_NAMES))
+    P = {n: p[i] for i, n in enumerate(PARAM_NAMES)}
+    lay = StateLayout(N)
+    s = ca.SX.sym("s", lay.size)
+    S = {n: s[lay.index(n)] for n in lay.scalars}
+    plan_prev, lamx_prev, lama_prev = s[:N], s[N:2 * N], s[2 * N:3 * N]
+    dt = ca.SX.sym("dt")
+
+    # ---------------- pre: the condensed QP ----------------
+    vx = U_in["vx"]
+    v = ca.fmax(vx, P["vx_min"])
+    Ad, Bd = prediction_model.discrete(vx, P, Ts)
+    kap = [U_in["kappa"]] + [U_in[f"kappa_preview_{k}"] for k in range(1, N + 1)]
+    kbar = [0.5 * (kap[k] + kap[k + 1]) for k in range(N)]  # curvature averaged over interval k
+    H, g0, gth, cth = _condense(params, P, U_in, S["T_prev"], Ad, Bd, v, kbar)
+    # rate rows: T_0 - T_prev (over dt) and T_k - T_{k-1} (over Ts)
+    Arate = rate_matrix(N)
+    r0 = P["dT_max"] * dt
+    rk = P["dT_max"] * Ts
+    lba = ca.vertcat(S["T_prev"] - r0, -rk * ca.DM.ones(N - 1))
+    uba = ca.vertcat(S["T_prev"] + r0, rk * ca.DM.ones(N - 1))
+    lbx = -P["T_max"] * ca.DM.ones(N)
+    ubx = P["T_max"] * ca.DM.ones(N)
+    plan_shift = _shift(plan_prev, dt / Ts)
+    aux = ca.vertcat(gth.T, cth)
+    pre = ca.Function(
+        "scmil_ctrl_pre", [u, dt, p, s],
+        [ca.densify(e) for e in (H, g0, lba, uba, lbx, ubx, plan_shift, lamx_prev, lama_prev, aux)],
+        ["u", "dt", "p", "s"],
+        ["h", "g", "lba", "uba", "lbx", "ubx", "x0", "lam_x0", "lam_a0", "aux"],
+    )
+
+    # ---------------- qp: qrqp on the condensed problem ----------------
+    qp = ca.conic(
+        "scmil_ctrl_qp", "qrqp",
+        {"h": ca.Sparsity.dense(N, N), "a": Arate.sparsity()},
+        {
+            "max_iter": params.qp_max_iter if qp_max_iter is None else qp_max_iter,
+            "constr_viol_tol": params.qp_tol,
+            "dual_inf_tol": params.qp_tol,
+            "print_iter": False, "print_header": False, "print_info": False,
+            "error_on_fail": False,
+        },
+    )
+
+    # ---------------- post: fallback, arbitration, LoHA, saturation ----------------
+    aux_in = ca.SX.sym("aux", N + 1)
+    Usol = ca.SX.sym("Usol", N)
+    lamx = ca.SX.sym("lamx", N)
+    lama = ca.SX.sym("lama", N)
+    qp_ok = ca.SX.sym("qp_ok")
+    finite = 1
+    for e in ca.vertsplit(ca.vertcat(Usol, lamx, lama)):
+        finite = ca.logic_and(finite, ca.fabs(e) < ca.inf)  # NaN < inf is false
+    ok = ca.logic_and(qp_ok > 0.5, finite)
+    fail_time = ca.if_else(ok, 0, S["fail_time"] + dt)
+    hold = fail_time <= P["fallback_hold"]
+    T_prev = S["T_prev"]
+    ramp = T_prev - ca.sign(T_prev) * ca.fmin(ca.fabs(T_prev), P["fallback_ramp"] * dt)
+    # fallback plan: previous plan shifted, clipped to the bounds (they may have been retuned)
+    fb_plan = _sat(plan_shift, P["T_max"])
+    plan = ca.if_else(ok, Usol, ca.if_else(hold, fb_plan, ca.DM.zeros(N)))
+    T_cmd = ca.if_else(ok, Usol[0], ca.if_else(hold, fb_plan[0], ramp))
+    status = ca.if_else(ok, STATUS_OK, ca.if_else(hold, STATUS_HOLD, STATUS_RAMP))
+    theta_ref = ca.dot(aux_in[:N], ca.if_else(ok, Usol, fb_plan)) + aux_in[N]
+
+    dey_raw = (U_in["e_y"] - S["ey_prev"]) / dt
+    dey = S["dey"] + dt / (P["dey_tau"] + dt) * (dey_raw - S["dey"])
+    loha, losa_target = fuzzy.arbitrate(arb, U_in["e_y"], dey, U_in["T_driver"], U_in["ttc_left"])
+    dl = ca.fmin(P["losa_rate_up"] * dt,
+                 ca.fmax(-P["losa_rate_down"] * dt, losa_target - S["losa_prev"]))
+    losa = S["losa_prev"] + dl
+
+    on = P["controller_enabled"] > 0.5
+    T_mpc = ca.if_else(on, T_cmd, 0)
+    T_loha = ca.if_else(on, _loha_torque(P, loha, theta_ref, U_in["theta"], U_in["omega"]), 0)
+    T_assist = _sat(losa * T_mpc + T_loha, P["T_max"])
+    y = ca.vertcat(T_assist, loha, losa, T_mpc, T_loha, theta_ref, status, dey)
+    s_next = ca.vertcat(
+        plan, ca.if_else(ok, lamx, ca.DM.zeros(N)), ca.if_else(ok, lama, ca.DM.zeros(N)),
+        T_mpc, losa, U_in["e_y"], dey, fail_time,
+    )
+    post = ca.Function(
+        "scmil_ctrl_post", [u, dt, p, s, aux_in, Usol, lamx, lama, qp_ok], [y, s_next],
+        ["u", "dt", "p", "s", "aux", "U", "lam_x", "lam_a", "qp_ok"], ["y", "s_next"],
+    )
+
+    # ---------------- init: outputs and state at t0 ----------------
+    loha0, losa0 = fuzzy.arbitrate(arb, U_in["e_y"], 0, U_in["T_driver"], U_in["ttc_left"])
+    y0 = ca.vertcat(0, loha0, losa0, 0, 0, U_in["theta"], STATUS_OK, 0)
+    s0 = ca.vertcat(ca.DM.zeros(3 * N), 0, losa0, U_in["e_y"], 0, 0)
+    init = ca.Function("scmil_ctrl_init", [u, p], [y0, s0], ["u", "p"], ["y", "s"])
+    return ControllerFunctions(params, init, pre, qp, post, N + 1)
+
+
+#: rows of the cost outputs y = [e_y, e_psi, vy, r - v*kappa, omega] in the state vector
+_Y_ROWS = (2, 3, 0, 1, 5)
+
+
+def _condense(params: Params, P, U_in, T_prev, Ad, Bd, v, kbar):
+    """Condensed QP ``1/2 U'HU + g'U`` of the horizon cost, built explicitly (O(N^2) terms).
+
+    Cost = sum_k=1..N y_k' W y_k + w_T sum T_k^2 + w_dT sum (T_k - T_k-1)^2 (T_-1 = T_prev).
+    With z_m = C Ad^m b (b = torque column of Bd), y_k = yfree_k + sum_j<k z_(k-1-j) T_j, so
+    H_ij = 2 sum_m=0..N-1-max(i,j) z_(m+|i-j|)' W z_m and g_j = 2 sum_m z_m' W yfree_(m+j+1).
+    """
+    N = params.N
+    W = [P["w_ey"], P["w_epsi"], P["w_vy"], P["w_r"], P["w_omega"]]
+    b = Bd[:, 0]
+    z = []  # z_m as lists of the 5 cost outputs
+    Gm = b
+    for _ in range(N):
+        z.append([Gm[i] for i in _Y_ROWS])
+        Gm = ca.mtimes(Ad, Gm)
+
+    def wdot(a, c):
+        return sum(W[i] * a[i] * c[i] for i in range(5))
+
+    x = ca.vertcat(*[U_in[n] for n in prediction_model.STATE_NAMES])
+    yfree = [None]
+    for k in range(N):
+        x = ca.mtimes(Ad, x) + Bd[:, 1] * U_in["T_driver"] + Bd[:, 2] * kbar[k]
+        yk = [x[i] for i in _Y_ROWS]
+        yk[3] = yk[3] - v * kbar[k]
+        yfree.append(yk)
+    H = ca.SX.zeros(N, N)
+    for d in range(N):
+        cum = []
+        acc = 0
+        for m in range(N - d):
+            acc = acc + wdot(z[m + d], z[m])
+            cum.append(acc)
+        for j in range(d, N):
+            H[j - d, j] = 2 * cum[N - 1 - j]
+            H[j, j - d] = H[j - d, j]
+    g = ca.SX.zeros(N)
+    for j in range(N):
+        g[j] = 2 * sum(wdot(z[m], yfree[m + j + 1]) for m in range(N - j))
+    # control conflict: w_T |U|^2 + w_dT |D U - e0 T_prev|^2
+    D = rate_matrix(N)
+    H = H + 2 * P["w_T"] * ca.DM.eye(N) + 2 * P["w_dT"] * ca.DM(ca.mtimes(D.T, D))
+    g[0] = g[0] - 2 * P["w_dT"] * T_prev
+    gth = b[4] * ca.DM.eye(N)[0, :]  # theta at x_1 depends on T_0 only
+    # free theta at x_1
+    x1 = ca.mtimes(Ad, ca.vertcat(*[U_in[n] for n in prediction_model.STATE_NAMES]))
+    cth = x1[4] + Bd[4, 1] * U_in["T_driver"] + Bd[4, 2] * kbar[0]
+    return H, g, gth, cth
+
+
+def loha_stiffness_reference(P: dict) -> ca.SX:
+    """K of the damping-ratio rule: the column's self-aligning stiffness trail*Cf/ratio^2."""
+    return P["trail"] * P["Cf"] / (P["ratio"] * P["ratio"])
+
+
+def _loha_torque(P: dict, loha, theta_ref, theta, omega):
+    """Paper eq. (1): K_LoHA (theta_ref - theta) - (B_eq - B) omega, B_eq = B sqrt((K+K_LoHA)/K)."""
+    K = loha_stiffness_reference(P)
+    K_loha = loha * P["K_max"]
+    B_eq = P["B"] * ca.sqrt((K + K_loha) / K)
+    return K_loha * (theta_ref - theta) - (B_eq - P["B"]) * omega
