@@ -24,7 +24,8 @@ def synth_series(duration: float = 12.0, rate: float = 100.0) -> dict[str, np.nd
     psi = np.gradient(e_y, t) / vx
     losa = np.clip(1.0 - (t - 3.0) / 2.0, 0.0, 1.0)
     return {
-        "time": t, "x": x, "y": e_y, "psi": psi, "vx": vx,
+        "time": t, "x": x, "y": e_y, "psi": psi, "vx": vx, "vy": 0.1 * psi * vx,
+        "r": np.gradient(psi, t), "omega": 2.0 * np.gradient(psi, t),
         "ay": vx * np.gradient(psi, t), "theta": 2.0 * psi,
         "e_y": e_y, "e_psi": np.zeros_like(t), "kappa": np.zeros_like(t),
         "T_driver": 4.0 * np.exp(-((t - 3.5) ** 2)), "T_assist": -2.0 * np.exp(-((t - 4) ** 2)),

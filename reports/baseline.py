@@ -1,0 +1,96 @@
+"""``scmil baseline update RESULTS_DIR``: rewrite the regression baselines on purpose.
+
+For every scenario of the results folder, samples the signals named in ``tolerances.toml`` at its
+``rate_hz`` and writes ``<baselines>/<stem>.csv``, printing per signal how far the new baseline
+moved from the old one (max |Δ| and whether that was inside the old tube), so the commit that
+changes a baseline says how much it changed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from reports.regress import (
+    REPO_BASELINES,
+    RegressError,
+    Tolerances,
+    baseline_path,
+    compare_signal,
+    load_tolerances,
+    read_baseline,
+)
+from reports.results import ResultsError, scenario_folders
+from reports.timeseries import Series, TimeSeriesError, read_timeseries, resample, write_timeseries
+
+
+def downsample(result: Series, tols: Tolerances, source: Path) -> Series:
+    """The baseline of one result: ``time`` + the tolerance file's signals at ``rate_hz``."""
+    missing = [s for s in tols.signals if s not in result]
+    if missing:
+        raise RegressError(f"{source}: signal(s) {', '.join(missing)} named in "
+                           f"{tols.path.name} are not in the results")
+    sub = {"time": result["time"], **{s: result[s] for s in tols.signals}}
+    return resample(sub, tols.rate_hz)
+
+
+def update(results_dir: str | Path, baselines: str | Path = REPO_BASELINES,
+           tolerances: str | Path | None = None) -> list[str]:
+    """Write the baselines; returns the printed lines (what changed)."""
+    baselines = Path(baselines)
+    tols = load_tolerances(tolerances or baselines / "tolerances.toml")
+    lines = []
+    for folder in scenario_folders(results_dir):
+        csv = folder / "timeseries.csv"
+        new = downsample(read_timeseries(csv), tols, csv)
+        path = baseline_path(baselines, folder.name)
+        if path.is_file():
+            try:
+                old = read_baseline(path, tols)
+            except RegressError:
+                old = None
+                lines.append(f"{folder.name}: old baseline had other columns; replaced")
+            if old is not None:
+                lines.append(f"{folder.name}: {path}")
+                for name, tol in tols.signals.items():
+                    n = min(len(old["time"]), len(new["time"]))
+                    same_grid = np.allclose(old["time"][:n], new["time"][:n])
+                    v = compare_signal(folder.name, name, new["time"], new[name], old["time"],
+                                       old[name], tol)
+                    if v.reason:
+                        lines.append(f"  {name:<16} {v.reason}")
+                        continue
+                    moved = "unchanged" if v.max_deviation == 0 and same_grid else (
+                        f"max |Δ| {v.max_deviation:.3g}{' ' + tol.unit if tol.unit else ''}"
+                        f" ({'inside' if v.passed else 'OUTSIDE'} the old tube)")
+                    lines.append(f"  {name:<16} {moved}")
+        else:
+            lines.append(f"{folder.name}: new baseline {path}")
+        write_timeseries(path, new, digits=7)
+        lines.append(f"  wrote {len(new['time'])} rows x {len(tols.signals)} signals at "
+                     f"{tols.rate_hz:g} Hz")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="scmil baseline update",
+                                 description=__doc__.splitlines()[0])
+    ap.add_argument("results", type=Path, help="results folder written by 'scmil run'")
+    ap.add_argument("--baselines", type=Path, default=REPO_BASELINES,
+                    help=f"baseline folder (default: {REPO_BASELINES})")
+    ap.add_argument("--tolerances", type=Path, help="default: BASELINES/tolerances.toml")
+    args = ap.parse_args(argv)
+    try:
+        lines = update(args.results, args.baselines, args.tolerances)
+    except (RegressError, ResultsError, TimeSeriesError) as exc:
+        print(f"scmil baseline update: error: {exc}", file=sys.stderr)
+        return 2
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

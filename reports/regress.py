@@ -1,0 +1,284 @@
+"""``scmil regress RESULTS_DIR``: compare scenario time series with committed baselines.
+
+Each signal must stay inside a tube around its baseline (the csv-compare algorithm FMPy's
+``fmpy.util.validate_signal`` also uses): at time t the allowed band is
+[min, max] of the baseline over [t - time, t + time], widened by ``max(abs, rel * range)``
+where ``range`` is the baseline's max - min. A time tolerance lets edges move a little in time
+without a huge vertical tolerance. The widths live in ``tests/baselines/tolerances.toml``.
+
+Exit status: 0 every signal inside its tube, 1 some signal deviates (named), 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.ndimage import maximum_filter1d, minimum_filter1d
+
+from reports.results import ResultsError, scenario_folders
+from reports.timeseries import Series, TimeSeriesError, read_timeseries
+
+REPO_BASELINES = Path(__file__).resolve().parent.parent / "tests" / "baselines"
+_TOL_KEYS = {"abs", "rel", "time", "clip", "unit", "why"}
+
+
+class RegressError(ValueError):
+    """Baselines, tolerances or results that cannot be compared (not a deviation)."""
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    abs: float  # absolute half-width, signal units
+    rel: float  # half-width as a fraction of the baseline's range (max - min)
+    time: float  # s, horizontal half-width of the tube
+    clip: tuple[float, float] | None = None  # compare clip(y) (ttc_left is inf when free)
+    unit: str = ""
+
+    def width(self, y_ref: np.ndarray) -> float:
+        span = float(np.max(y_ref) - np.min(y_ref)) if y_ref.size else 0.0
+        return max(self.abs, self.rel * span)
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    path: Path
+    rate_hz: float
+    signals: dict[str, Tolerance]  # file order = baseline column order
+
+
+def _num(value: object, where: str, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise RegressError(f"{where}: expected a finite number, got {value!r}")
+    if value < 0 or (positive and value == 0):
+        raise RegressError(f"{where}: must be {'> 0' if positive else '>= 0'}, got {value}")
+    return float(value)
+
+
+def load_tolerances(path: str | Path) -> Tolerances:
+    """Read ``tolerances.toml``: ``rate_hz``, ``[default]`` widths, one ``[signals.NAME]`` each."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise RegressError(f"tolerances file not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise RegressError(f"{path}: not valid TOML: {exc}") from None
+    unknown = sorted(set(data) - {"rate_hz", "default", "signals"})
+    if unknown:
+        raise RegressError(f"{path}: unknown key(s) {', '.join(unknown)}")
+    rate = _num(data.get("rate_hz"), f"{path}: rate_hz", positive=True)
+    default = data.get("default", {})
+    signals = data.get("signals")
+    if not isinstance(signals, dict) or not signals:
+        raise RegressError(f"{path}: no [signals.NAME] tables")
+    out: dict[str, Tolerance] = {}
+    for name, spec in signals.items():
+        where = f"{path}: signals.{name}"
+        if not isinstance(spec, dict):
+            raise RegressError(f"{where}: must be a table")
+        bad = sorted(set(spec) - _TOL_KEYS)
+        if bad:
+            raise RegressError(f"{where}: unknown key(s) {', '.join(bad)}")
+        merged = {**default, **spec}
+        for key in ("abs", "rel", "time"):
+            if key not in merged:
+                raise RegressError(f"{where}: missing {key!r} (and no [default] {key})")
+        clip = merged.get("clip")
+        if clip is not None:
+            if not isinstance(clip, list) or len(clip) != 2:
+                raise RegressError(f"{where}: clip must be [low, high]")
+            clip = (_num(clip[0], f"{where}.clip"), _num(clip[1], f"{where}.clip"))
+        tol = Tolerance(abs=_num(merged["abs"], f"{where}.abs"),
+                        rel=_num(merged["rel"], f"{where}.rel"),
+                        time=_num(merged["time"], f"{where}.time"), clip=clip,
+                        unit=str(merged.get("unit", "")))
+        if tol.abs == 0 and tol.rel == 0:
+            raise RegressError(f"{where}: abs and rel are both 0 (a tube of zero width)")
+        out[name] = tol
+    return Tolerances(path=path, rate_hz=rate, signals=out)
+
+
+def tube(t_ref: np.ndarray, y_ref: np.ndarray, tol: Tolerance
+         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t_band, lower, upper) of the tube around the baseline ``y_ref(t_ref)``."""
+    # a uniform grid fine enough that the window resolves the time tolerance and the baseline
+    dt_ref = float(np.min(np.diff(t_ref)))
+    dt = min(dt_ref, tol.time / 4) if tol.time > 0 else dt_ref
+    n = int(math.ceil((t_ref[-1] - t_ref[0]) / dt)) + 1
+    t_band = np.linspace(t_ref[0], t_ref[-1], n)
+    y_band = np.interp(t_band, t_ref, y_ref)
+    size = 2 * int(round(tol.time / (t_band[1] - t_band[0]))) + 1 if n > 1 else 1
+    w = tol.width(y_ref)
+    return (t_band, minimum_filter1d(y_band, size=size, mode="nearest") - w,
+            maximum_filter1d(y_band, size=size, mode="nearest") + w)
+
+
+@dataclass(frozen=True)
+class SignalVerdict:
+    scenario: str
+    signal: str
+    passed: bool
+    n_outside: int = 0
+    n_samples: int = 0
+    worst_excess: float = 0.0  # how far the worst sample lies outside the tube
+    worst_time: float = math.nan
+    max_deviation: float = 0.0  # max |y - y_ref| at the result's samples (information)
+    width: float = 0.0
+    time_tol: float = 0.0
+    unit: str = ""
+    reason: str = ""
+
+    def line(self) -> str:
+        u = f" {self.unit}" if self.unit else ""
+        tube_text = f"tube ±{self.width:.3g}{u}, ±{self.time_tol:g} s"
+        if self.reason:
+            return f"  {'PASS' if self.passed else 'FAIL'}  {self.signal:<16} {self.reason}"
+        if self.passed:
+            return (f"  PASS  {self.signal:<16} max |Δ| {self.max_deviation:.3g}{u} "
+                    f"({tube_text})")
+        return (f"  FAIL  {self.signal:<16} {self.n_outside} of {self.n_samples} samples "
+                f"outside the tube ({tube_text}); worst {self.worst_excess:.3g}{u} outside "
+                f"at t = {self.worst_time:.2f} s")
+
+
+def _prepare(y: np.ndarray, tol: Tolerance) -> np.ndarray:
+    y = np.asarray(y, dtype=float)
+    if tol.clip is not None:
+        y = np.clip(np.where(np.isnan(y), tol.clip[1], y), *tol.clip)
+    return y
+
+
+def compare_signal(scenario: str, signal: str, t: np.ndarray, y: np.ndarray,
+                   t_ref: np.ndarray, y_ref: np.ndarray, tol: Tolerance) -> SignalVerdict:
+    """Verdict of result ``y(t)`` against baseline ``y_ref(t_ref)``."""
+    y, y_ref = _prepare(y, tol), _prepare(y_ref, tol)
+    common = dict(scenario=scenario, signal=signal, unit=tol.unit, time_tol=tol.time)
+    if not np.all(np.isfinite(y_ref)):
+        return SignalVerdict(passed=False, reason="baseline has non-finite values "
+                             "(give the signal a clip in tolerances.toml)", **common)
+    if t[-1] < t_ref[-1] - 1e-9 or t[0] > t_ref[0] + 1e-9:
+        return SignalVerdict(passed=False, reason=f"result covers {t[0]:g}..{t[-1]:g} s, the "
+                             f"baseline {t_ref[0]:g}..{t_ref[-1]:g} s (run cut short?)",
+                             **common)
+    t_band, lo, hi = tube(t_ref, y_ref, tol)
+    inside_range = (t >= t_band[0]) & (t <= t_band[-1])
+    t_in, y_in = t[inside_range], y[inside_range]
+    lo_i, hi_i = np.interp(t_in, t_band, lo), np.interp(t_in, t_band, hi)
+    bad_value = ~np.isfinite(y_in)
+    excess = np.where(bad_value, np.inf, np.maximum(lo_i - y_in, y_in - hi_i))
+    outside = excess > 0
+    dev = np.abs(y_in - np.interp(t_in, t_ref, y_ref))
+    width = tol.width(y_ref)
+    common.update(n_samples=int(t_in.size), width=width,
+                  max_deviation=float(np.max(dev)) if dev.size else 0.0)
+    if not outside.any():
+        return SignalVerdict(passed=True, **common)
+    k = int(np.argmax(excess))
+    return SignalVerdict(passed=False, n_outside=int(outside.sum()),
+                         worst_excess=float(excess[k]), worst_time=float(t_in[k]), **common)
+
+
+def baseline_path(baselines: Path, stem: str) -> Path:
+    return baselines / f"{stem}.csv"
+
+
+def read_baseline(path: Path, tols: Tolerances) -> Series:
+    """A baseline, checked to have exactly ``time`` + the signals of the tolerances file."""
+    base = read_timeseries(path)
+    expected = ["time", *tols.signals]
+    if list(base) != expected:
+        extra = [c for c in base if c not in expected]
+        missing = [c for c in expected if c not in base]
+        detail = "; ".join(p for p in (
+            f"extra column(s) {', '.join(extra)}" if extra else "",
+            f"missing column(s) {', '.join(missing)}" if missing else "",
+            "same columns in another order" if not extra and not missing else "") if p)
+        raise RegressError(f"{path}: baseline columns do not match {tols.path.name} ({detail}); "
+                           "rewrite it on purpose with 'scmil baseline update RESULTS_DIR'")
+    return base
+
+
+def compare_scenario(stem: str, result: Series, base: Series, tols: Tolerances
+                     ) -> list[SignalVerdict]:
+    out = []
+    for name, tol in tols.signals.items():
+        if name not in result:
+            out.append(SignalVerdict(scenario=stem, signal=name, passed=False, unit=tol.unit,
+                                     reason="signal not in the results time series"))
+            continue
+        out.append(compare_signal(stem, name, result["time"], result[name], base["time"],
+                                  base[name], tol))
+    return out
+
+
+def regress(results_dir: str | Path, baselines: str | Path = REPO_BASELINES,
+            tolerances: str | Path | None = None) -> dict[str, list[SignalVerdict]]:
+    """Verdicts per signal for every scenario in ``results_dir`` (raises RegressError)."""
+    baselines = Path(baselines)
+    tols = load_tolerances(tolerances or baselines / "tolerances.toml")
+    verdicts: dict[str, list[SignalVerdict]] = {}
+    for folder in scenario_folders(results_dir):
+        bpath = baseline_path(baselines, folder.name)
+        if not bpath.is_file():
+            raise RegressError(f"no baseline for scenario {folder.name!r} ({bpath}); create it "
+                               f"with 'scmil baseline update {results_dir}'")
+        csv = folder / "timeseries.csv"
+        if not csv.is_file():
+            raise ResultsError(f"{folder}: missing timeseries.csv")
+        verdicts[folder.name] = compare_scenario(folder.name, read_timeseries(csv),
+                                                 read_baseline(bpath, tols), tols)
+    return verdicts
+
+
+def _write_junit(path: Path, verdicts: Mapping[str, list[SignalVerdict]]) -> None:
+    from reports.junit import Case, Suite, write_junit
+
+    suites = [Suite(name=f"regress.{stem}", cases=[
+        Case(name=v.signal, classname=f"scmil.regress.{stem}",
+             status="pass" if v.passed else "fail", message=v.line().strip(),
+             details=v.line().strip()) for v in vs]) for stem, vs in verdicts.items()]
+    write_junit(path, suites, name="scmil regress")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="scmil regress", description=__doc__.splitlines()[0])
+    ap.add_argument("results", type=Path, help="results folder written by 'scmil run'")
+    ap.add_argument("--baselines", type=Path, default=REPO_BASELINES,
+                    help=f"baseline folder (default: {REPO_BASELINES})")
+    ap.add_argument("--tolerances", type=Path, help="default: BASELINES/tolerances.toml")
+    ap.add_argument("--junit", type=Path, help="also write the verdicts as JUnit XML here")
+    args = ap.parse_args(argv)
+    try:
+        verdicts = regress(args.results, args.baselines, args.tolerances)
+    except (RegressError, ResultsError, TimeSeriesError) as exc:
+        print(f"scmil regress: error: {exc}", file=sys.stderr)
+        return 2
+    failed: dict[str, list[str]] = {}
+    for stem, vs in verdicts.items():
+        n_ok = sum(v.passed for v in vs)
+        print(f"{stem}: {n_ok}/{len(vs)} signals inside their tubes")
+        for v in vs:
+            print(v.line())
+        bad = [v.signal for v in vs if not v.passed]
+        if bad:
+            failed[stem] = bad
+    if args.junit:
+        _write_junit(args.junit, verdicts)
+    if failed:
+        names = "; ".join(f"{stem}: {', '.join(sig)}" for stem, sig in failed.items())
+        print(f"regress: FAIL, deviating signals: {names}")
+        return 1
+    print(f"regress: PASS ({sum(map(len, verdicts.values()))} signals in "
+          f"{len(verdicts)} scenario(s))")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
