@@ -6,34 +6,46 @@ then is it given inputs, asked for outputs and stepped by ``k * h``. Between its
 outputs are held in the value buffer (zero-order hold) and its inputs are not touched, so it
 sees them held too.
 
+Direct dependencies
+    Each unit says which inputs each output depends on at the same instant
+    (``output_dependencies``; else ``feedthrough_inputs`` / ``feedthrough`` for all outputs).
+    An output depending on no input is a *state output*. FMUs take this from ModelStructure.
+
 Evaluation order
-    Units are sorted topologically on the *direct-feedthrough graph*: a connection
-    ``A.y -> B.u`` makes B depend on A when B is feedthrough for ``u`` (``B.feedthrough`` and
-    ``u`` in ``B.feedthrough_inputs``, or that is ``None`` = all inputs). Ties are broken by the
-    order units were given to the :class:`~harness.system.System`.
+    A connection ``A.y -> B.u`` orders A before B when some output of B depends on ``u`` and
+    ``A.y`` is not a state output. Units are sorted topologically on these connections; ties
+    follow the order units were given to the :class:`~harness.system.System`. A connection from
+    a state output never constrains the order: if its source comes after a feedthrough
+    destination, the source's outputs are read first (phase 0), which is exact because they
+    depend on its state only.
 
 Loop breaking (deterministic)
     When no remaining unit is ready, the remaining units contain an algebraic loop. The master
     takes the first unit, in System declaration order, that lies on such a loop and *delays*
-    its incoming feedthrough connections from units of the same loop (strongly connected
+    its incoming ordering connections from units of the same loop (strongly connected
     component); then it continues sorting. A connection given with ``delayed=True`` is always
     delayed. Delayed connections are logged as warnings and listed in :attr:`Master.delayed`.
-    A delayed input, when its unit computes its outputs at ``t_n``, holds the source's value
-    from the source's previous evaluation (one communication step old; the start value at t0).
+    When its destination computes its outputs at ``t_n``, a delayed input holds the source's
+    value from the source's previous evaluation (one communication step old; at t0 the
+    source's output after initialization).
 
 One base step ``n`` (only units at a communication point take part):
 
+0. units in :attr:`Master.early` (see above): ``update(t_n)``, ``get_outputs()`` -> buffer.
 1. outputs at ``t_n``, units in evaluation order: a feedthrough unit gets ``set_inputs`` from
    the buffer, then every unit gets ``update(t_n)`` and ``get_outputs()`` -> buffer; the
    outputs are checked finite (NaN/inf stops the run).
-2. the recorder samples the buffer if ``t_n`` is a record time.
-3. stepping: a non-feedthrough unit, or a feedthrough unit with a source evaluated after it
-   (delayed or not a feedthrough dependency), gets ``set_inputs`` from the now complete
-   buffer; then every unit gets ``step(t_n, k * h)``.
+2. the recorder samples the buffer if ``t_n`` is a record time (and ``stop_condition``).
+3. stepping: a non-feedthrough unit, or a feedthrough unit that read a value in phase 1 that
+   was not final (delayed, or from a later unit's feedthrough output it does not depend on),
+   gets ``set_inputs`` from the now complete buffer; then every unit gets
+   ``step(t_n, k * h)``.
 
 So every unit steps from ``t_n`` with the inputs of ``t_n`` (Jacobi stepping on a
-Gauss-Seidel-consistent set of outputs); the last base step ends with phase 1 and 2 at
-``t_end`` and no stepping.
+Gauss-Seidel-consistent set of outputs at ``t_n``); only the outputs at ``t_n`` of a unit
+behind a delayed connection use a one-step-old value. The last base step ends with phases 0-2
+at ``t_end`` and no stepping. A unit whose step does not divide the duration takes its last
+step past ``t_end``.
 
 Failures: an exception in any unit call, a wrong number of outputs or a non-finite output
 stops the run with :class:`SimulationError` (unit, signal, time, cause). The recorder keeps
@@ -125,18 +137,36 @@ class Master:
         self.stop_condition = stop_condition
         self.stop_every = max(1, int(stop_every))
         self.order, self.delayed = self._sort()
+        pos = {n: i for i, n in enumerate(self.order)}
+        # phase 0: units whose state outputs feed a feedthrough unit evaluated before them
+        early = {
+            c.src_unit
+            for c in system.connections
+            if c not in self.delayed
+            and system.units[c.dst_unit].feedthrough
+            and pos[c.src_unit] >= pos[c.dst_unit]
+            and self._is_state_output(c.src_unit, c.src_port)
+        }
+        self.early = [n for n in self.order if n in early]
         self.stopped_at: float | None = None
 
     # -- ordering -------------------------------------------------------------------------
-    def _is_dependency(self, c: Connection) -> bool:
-        dst = self.system.units[c.dst_unit]
-        if c.delayed or not dst.feedthrough:
-            return False
-        ft_in = getattr(dst, "feedthrough_inputs", None)
-        return ft_in is None or c.dst_port in ft_in
+    def _direct(self, unit: str) -> dict[str, frozenset[str]]:
+        """Output -> inputs it depends on at the same instant, from the unit's declarations."""
+        u = self.system.units[unit]
+        deps = getattr(u, "output_dependencies", None)
+        if deps is not None:
+            return {p.name: frozenset(deps.get(p.name, ())) for p in u.outputs}
+        if not u.feedthrough:
+            return {p.name: frozenset() for p in u.outputs}
+        ft_in = getattr(u, "feedthrough_inputs", None)
+        ins = frozenset(p.name for p in u.inputs) if ft_in is None else frozenset(ft_in)
+        return {p.name: ins for p in u.outputs}
 
     def _sort(self) -> tuple[list[str], list[Connection]]:
         names = list(self.system.units)
+        self._deps_of = {n: self._direct(n) for n in names}
+        self._ft_in = {n: frozenset().union(*d.values()) for n, d in self._deps_of.items()}
         deps: dict[str, list[Connection]] = {n: [] for n in names}
         delayed = [c for c in self.system.connections if c.delayed]
         for c in self.system.connections:
@@ -155,6 +185,16 @@ class Master:
             done.add(ready)
             remaining.remove(ready)
         return order, delayed
+
+    def _is_state_output(self, unit: str, port: str) -> bool:
+        return not self._deps_of[unit].get(port)
+
+    def _is_dependency(self, c: Connection) -> bool:
+        """``c`` orders its units: the destination's outputs need it and the source's output
+        itself depends on the source's inputs (a state output is read first, in phase 0)."""
+        if c.delayed or c.dst_port not in self._ft_in[c.dst_unit]:
+            return False
+        return not self._is_state_output(c.src_unit, c.src_port)
 
     def _break_loop(
         self, remaining: list[str], deps: dict[str, list[Connection]], delayed: list[Connection]
@@ -227,15 +267,27 @@ class Master:
         rec = self.recorder
         rec.bind(out_list, list(range(n_out)), h, n_end)
         pos = {n: i for i, n in enumerate(self.order)}
-        plan1, plan2 = [], []
+        early = set(self.early)
+
+        def final_at_phase1(c: Connection) -> bool:
+            """Is the value ``c`` carries final when its destination reads it in phase 1?"""
+            if c in self.delayed:
+                return False
+            return pos[c.src_unit] < pos[c.dst_unit] or (
+                c.src_unit in early and self._is_state_output(c.src_unit, c.src_port)
+            )
+
+        plan0, plan1, plan2 = [], [], []
         for name in self.order:
             u = units[name]
             k = sysm.rate(name)
             lo, hi = span_of[name]
             get = _getter(in_idx[name])
-            ft = bool(u.feedthrough)
-            late = any(pos[c.src_unit] >= pos[name] for c in sysm.connections if c.dst_unit == name)
-            plan1.append((k, name, u, ft and bool(u.inputs), get, lo, hi))
+            ft = bool(u.feedthrough) and bool(u.inputs)
+            late = any(not final_at_phase1(c) for c in sysm.connections if c.dst_unit == name)
+            if name in early:
+                plan0.append((k, name, u, lo, hi))
+            plan1.append((k, name, u, ft, get, lo, hi))
             plan2.append((k, name, u, (not ft or late) and bool(u.inputs), get, k * h))
         view_index = {f"{u}.{n}": i for i, (u, n) in enumerate(out_list)}
         for i, (_u, n) in reversed(list(enumerate(out_list))):
@@ -261,6 +313,15 @@ class Master:
             isfinite = math.isfinite
             while True:
                 t = t0 + n * h
+                phase = "state outputs"
+                for k, current, u, lo, hi in plan0:
+                    if n % k:
+                        continue
+                    u.update(t)
+                    y = u.get_outputs()
+                    if len(y) != hi - lo or not isfinite(sum(y)):
+                        self._store(buf, lo, hi, y, current, t)
+                    buf[lo:hi] = y
                 phase = "outputs"
                 for k, current, u, set_in, get, lo, hi in plan1:
                     if n % k:

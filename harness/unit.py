@@ -41,6 +41,10 @@ class Unit(ABC):
     #: optional refinement of ``feedthrough``: the inputs some output depends on directly
     #: (``None`` = all inputs when ``feedthrough`` is True); the master orders units with it
     feedthrough_inputs: frozenset[str] | None = None
+    #: optional, finest: output name -> the inputs it depends on directly (missing outputs:
+    #: none). An output depending on no input is a *state output*; the master may read it
+    #: before the unit's inputs are set at the same instant (FMUs fill this from ModelStructure)
+    output_dependencies: dict[str, frozenset[str]] | None = None
 
     @abstractmethod
     def initialize(self, t0: float) -> None: ...

@@ -125,7 +125,8 @@ def test_order_from_feedthrough_and_gauss_seidel_outputs():
     g2, g1, clock = Affine("g2", 3.0, unit="s"), Affine("g1", 2.0, 1.0, "s"), Clock("clock")
     sysm = System([g2, g1, clock], [("g1.y", "g2.u"), ("clock.t", "g1.u")])
     m = Master(sysm)
-    assert m.order == ["clock", "g1", "g2"]
+    # the clock's output is a state output: it does not order units, it is read first (phase 0)
+    assert m.order == ["g1", "g2", "clock"] and m.early == ["clock"]
     assert m.delayed == []
     rec = m.run(0.01)
     t = rec["time"]
@@ -168,6 +169,34 @@ def test_explicit_delay_is_honoured_and_self_loop_is_broken():
     m = Master(sysm)
     assert m.order == ["C", "B"]
     assert [str(x) for x in m.delayed] == ["B.y -> C.u (delayed)"]
+
+
+class Plant(PythonUnit):
+    """State x (x' = u), outputs x (state output) and z = x + 2 u (feedthrough on u)."""
+
+    inputs = (Port("u", ""),)
+    outputs = (Port("x", ""), Port("z", ""))
+    output_dependencies = {"z": frozenset({"u"})}
+
+    def update(self, t: float) -> None:
+        self.y["z"] = self.y["x"] + 2 * self.u["u"]
+
+    def step(self, t: float, h: float) -> None:
+        self.y["x"] += h * self.u["u"]
+
+
+def test_port_level_dependencies_avoid_a_spurious_loop():
+    # plant.x -> ctrl.e -> ctrl.u -> plant.u -> plant.z: a loop at unit level only
+    plant, ctrl = Plant("plant"), Affine("ctrl", -1.0, 1.0)
+    sysm = System([plant, ctrl], [("plant.x", "ctrl.u"), ("ctrl.y", "plant.u")])
+    m = Master(sysm, recorder=Recorder(["x", "z", "y"]))
+    assert m.delayed == [] and m.order == ["ctrl", "plant"] and m.early == ["plant"]
+    rec = m.run(0.01)
+    x, z, y = rec["x"], rec["z"], rec["y"]
+    # same-instant consistency: y = 1 - x, z = x + 2 y; and Euler x_{n+1} = x_n + h (1 - x_n)
+    np.testing.assert_allclose(y, 1 - x, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(z, x + 2 * y, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(x, 1 - (1 - 0.001) ** np.arange(len(rec)), rtol=0, atol=1e-14)
 
 
 def _problems(sysm: System) -> str:

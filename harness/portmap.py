@@ -1,0 +1,248 @@
+"""Port maps: bind the harness's canonical signals to an FMU's variables.
+
+A port map is a small TOML file per FMU (the project's own are in ``harness/portmaps/``)::
+
+    [fmu]
+    model = "Vehicle"                 # optional: the modelName it is written for (checked)
+
+    [inputs]                          # canonical name -> FMU input
+    delta = { variable = "delta", unit = "rad" }
+    T_assist = { variable = "T_assist", unit = "N.m", safe = 0.0 }
+
+    [outputs]                         # canonical name -> FMU output (or local)
+    x = { variable = "x", unit = "m" }
+    vx = { variable = "speed_kmh", unit = "m/s", fmu_unit = "km/h", scale = 0.2777777777777778 }
+
+    [parameters]                      # optional aliases: harness name -> FMU parameter
+    mass = "m"
+
+Per entry: ``variable`` (required), ``unit`` (the canonical, SI unit the harness sees,
+required), ``fmu_unit`` (the unit the FMU declares; default ``unit``), ``scale`` and ``offset``
+(``canonical = scale * fmu + offset`` for outputs, the inverse for inputs; default 1, 0),
+``safe`` (canonical value commanded by ``safe_state()`` after a failed run, inputs only),
+``description``. Only mapped variables become ports; other FMU inputs keep their start values.
+
+:func:`bind` resolves a map against a model description: a missing or mistyped variable, a
+wrong causality or type, or a unit different from the one the FMU declares is a
+:class:`PortMapError` naming the variable, the FMU file and the map file, raised before any
+step runs.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from harness.system import ConfigError, normalize_unit
+
+#: where the port maps of the project's own FMUs live (``<modelName>.toml``)
+PORTMAP_DIR = Path(__file__).with_name("portmaps")
+
+_ENTRY_KEYS = {"variable", "unit", "fmu_unit", "scale", "offset", "safe", "description"}
+
+
+class PortMapError(ConfigError):
+    """A port map that does not fit its FMU (or is malformed)."""
+
+
+@dataclass(frozen=True)
+class Binding:
+    """One canonical port bound to one FMU variable."""
+
+    name: str
+    variable: str
+    unit: str
+    fmu_unit: str
+    scale: float = 1.0
+    offset: float = 0.0
+    safe: float | None = None
+    description: str = ""
+
+    @property
+    def identity(self) -> bool:
+        return self.scale == 1.0 and self.offset == 0.0
+
+
+@dataclass(frozen=True)
+class PortMap:
+    inputs: tuple[Binding, ...]
+    outputs: tuple[Binding, ...]
+    parameters: dict[str, str] = field(default_factory=dict)
+    model: str | None = None
+    source: Path | None = None
+
+    @property
+    def where(self) -> str:
+        return str(self.source) if self.source else "<identity port map>"
+
+
+def _entry(name: str, raw: Any, section: str, src: str, is_input: bool) -> Binding:
+    if isinstance(raw, str):  # shorthand: name = "variable" (unit taken from the FMU)
+        raw = {"variable": raw}
+    if not isinstance(raw, dict):
+        raise PortMapError(f"{src}: [{section}] {name}: expected a table, got {raw!r}")
+    unknown = set(raw) - _ENTRY_KEYS
+    if unknown:
+        raise PortMapError(
+            f"{src}: [{section}] {name}: unknown key(s) {', '.join(sorted(unknown))} "
+            f"(allowed: {', '.join(sorted(_ENTRY_KEYS))})"
+        )
+    var = raw.get("variable")
+    if not isinstance(var, str) or not var:
+        raise PortMapError(f"{src}: [{section}] {name}: 'variable' must be a non-empty string")
+    nums = {}
+    for key, default in (("scale", 1.0), ("offset", 0.0)):
+        v = raw.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise PortMapError(f"{src}: [{section}] {name}: {key} must be a finite number")
+        nums[key] = float(v)
+    if nums["scale"] == 0.0:
+        raise PortMapError(f"{src}: [{section}] {name}: scale must not be 0")
+    safe = raw.get("safe")
+    if safe is not None:
+        if not is_input:
+            raise PortMapError(f"{src}: [{section}] {name}: 'safe' applies to inputs only")
+        if isinstance(safe, bool) or not isinstance(safe, int | float) or not math.isfinite(safe):
+            raise PortMapError(f"{src}: [{section}] {name}: safe must be a finite number")
+        safe = float(safe)
+    unit = raw.get("unit")
+    fmu_unit = raw.get("fmu_unit", unit)
+    for key, v in (("unit", unit), ("fmu_unit", fmu_unit)):
+        if v is not None and not isinstance(v, str):
+            raise PortMapError(f"{src}: [{section}] {name}: {key} must be a string")
+    return Binding(
+        name=name,
+        variable=var,
+        unit="\0" if unit is None else unit,  # "\0": take the FMU's declared unit in bind()
+        fmu_unit="\0" if fmu_unit is None else fmu_unit,
+        scale=nums["scale"],
+        offset=nums["offset"],
+        safe=safe,
+        description=str(raw.get("description", "")),
+    )
+
+
+def load_portmap(path: str | Path) -> PortMap:
+    """Read and check the syntax of a port map file (see the module docstring)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as e:
+        raise PortMapError(f"{path}: cannot read port map: {e.strerror or e}") from e
+    except tomllib.TOMLDecodeError as e:
+        raise PortMapError(f"{path}: not valid TOML: {e}") from e
+    src = str(path)
+    extra = set(data) - {"fmu", "inputs", "outputs", "parameters"}
+    if extra:
+        raise PortMapError(
+            f"{src}: unknown section(s) {', '.join(sorted(extra))} "
+            "(allowed: fmu, inputs, outputs, parameters)"
+        )
+    fmu = data.get("fmu", {})
+    model = fmu.get("model") if isinstance(fmu, dict) else None
+    sections = {}
+    for section in ("inputs", "outputs"):
+        table = data.get(section, {})
+        if not isinstance(table, dict):
+            raise PortMapError(f"{src}: [{section}] must be a table")
+        sections[section] = tuple(
+            _entry(k, v, section, src, section == "inputs") for k, v in table.items()
+        )
+    params = data.get("parameters", {})
+    if not isinstance(params, dict) or not all(isinstance(v, str) for v in params.values()):
+        raise PortMapError(f"{src}: [parameters] must map names to FMU variable names (strings)")
+    return PortMap(sections["inputs"], sections["outputs"], dict(params), model, path)
+
+
+def default_portmap(model_name: str) -> Path | None:
+    """The committed port map of one of the project's FMUs, if there is one."""
+    p = PORTMAP_DIR / f"{model_name}.toml"
+    return p if p.is_file() else None
+
+
+def declared_unit(var: Any) -> str:
+    """The unit an FMPy ModelVariable declares (directly or through its declaredType)."""
+    if getattr(var, "unit", None):
+        return var.unit
+    dt = getattr(var, "declaredType", None)
+    return (dt.unit or "") if dt is not None else ""
+
+
+def identity_portmap(md: Any) -> PortMap:
+    """Every FMU input and output, under its own name and declared unit."""
+    ins, outs = [], []
+    for v in md.modelVariables:
+        if v.causality in ("input", "output") and v.type in ("Real", "Integer", "Boolean"):
+            u = declared_unit(v)
+            b = Binding(v.name, v.name, u, u, description=v.description or "")
+            (ins if v.causality == "input" else outs).append(b)
+    return PortMap(tuple(ins), tuple(outs), {}, md.modelName, None)
+
+
+def bind(pm: PortMap, md: Any, fmu_path: str | Path) -> PortMap:
+    """Check ``pm`` against model description ``md``; returns it with units filled in."""
+    variables = {v.name: v for v in md.modelVariables}
+    fmu = f"FMU {Path(fmu_path).name} (model {md.modelName!r})"
+    problems = []
+    if pm.model is not None and pm.model != md.modelName:
+        problems.append(f"the map is written for model {pm.model!r}, the FMU is {md.modelName!r}")
+    resolved: dict[str, list[Binding]] = {"inputs": [], "outputs": []}
+    for section, allowed in (("inputs", ("input",)), ("outputs", ("output", "local"))):
+        seen: dict[str, str] = {}
+        for b in getattr(pm, section):
+            v = variables.get(b.variable)
+            if v is None:
+                close = difflib.get_close_matches(b.variable, list(variables), n=3, cutoff=0.6)
+                hint = f" (did you mean {', '.join(map(repr, close))}?)" if close else ""
+                problems.append(
+                    f"[{section}] {b.name}: FMU variable {b.variable!r} not found in {fmu}{hint}"
+                )
+                continue
+            if v.causality not in allowed:
+                problems.append(
+                    f"[{section}] {b.name}: FMU variable {b.variable!r} has causality "
+                    f"{v.causality!r}, expected {' or '.join(allowed)}"
+                )
+            if v.type not in ("Real", "Integer", "Boolean"):
+                problems.append(
+                    f"[{section}] {b.name}: FMU variable {b.variable!r} is of type {v.type}; "
+                    "only Real, Integer and Boolean can be exchanged"
+                )
+            if b.variable in seen:
+                problems.append(
+                    f"[{section}] {b.name}: FMU variable {b.variable!r} is already bound to "
+                    f"{seen[b.variable]!r}"
+                )
+            seen[b.variable] = b.name
+            fmu_decl = declared_unit(v)
+            fmu_unit = fmu_decl if b.fmu_unit == "\0" else b.fmu_unit
+            unit = fmu_unit if b.unit == "\0" else b.unit
+            if fmu_decl and normalize_unit(fmu_decl) != normalize_unit(fmu_unit):
+                problems.append(
+                    f"[{section}] {b.name}: unit mismatch, the map expects {b.variable!r} in "
+                    f"{fmu_unit!r} but {fmu} declares {fmu_decl!r}"
+                )
+            if b.identity and normalize_unit(unit) != normalize_unit(fmu_unit):
+                problems.append(
+                    f"[{section}] {b.name}: unit {unit!r} differs from fmu_unit {fmu_unit!r} "
+                    "but no scale/offset converts between them"
+                )
+            resolved[section].append(
+                Binding(
+                    b.name, b.variable, unit, fmu_unit, b.scale, b.offset, b.safe, b.description
+                )
+            )
+    for alias, var in pm.parameters.items():
+        if var not in variables:
+            problems.append(f"[parameters] {alias}: FMU variable {var!r} not found in {fmu}")
+    if problems:
+        raise PortMapError(
+            f"port map {pm.where} does not fit {Path(fmu_path)}:\n  - " + "\n  - ".join(problems)
+        )
+    return PortMap(
+        tuple(resolved["inputs"]), tuple(resolved["outputs"]), pm.parameters, pm.model, pm.source
+    )
