@@ -2,9 +2,21 @@
 
 from __future__ import annotations
 
+import math
+from ctypes import byref
+from pathlib import Path
+
 import fmpy
+import numpy as np
 import pytest
+from conftest import CapturingCallbacks, make_slave, unzipped
+from fmpy import read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave, fmi2Error, fmi2LastSuccessfulTime
 from fmpy.validation import validate_fmu
+
+from fmus.build import BuildError, build_fmu, ensure_built
+from fmus.spec import FmuSpec
 
 
 @pytest.mark.parametrize("name", ["Vehicle", "Steering"])
@@ -20,3 +32,268 @@ def test_simulate_fmu_runs_vehicle(plant_fmus):
     # straight line, no steering: the car rolls forward slowing only by drag and rolling resistance
     assert res["x"][-1] == pytest.approx(15.0 * 1.0, rel=0.02)
     assert abs(res["y"][-1]) < 1e-12
+
+
+# ---------------------------------------------------------------- model structure / description
+
+
+def test_outputs_declare_direct_feedthrough(plant_fmus):
+    deps = {}
+    for name in ("Vehicle", "Steering"):
+        md = read_model_description(str(plant_fmus[name]))
+        for out in md.outputs:
+            deps[(name, out.variable.name)] = sorted(d.name for d in out.dependencies)
+    assert deps[("Vehicle", "ax")] == ["Fx", "delta"]
+    assert deps[("Vehicle", "Fyf")] == ["delta"]
+    assert deps[("Vehicle", "x")] == [] and deps[("Vehicle", "Fyr")] == []
+    assert deps[("Steering", "delta")] == [] and deps[("Steering", "theta")] == []
+    assert deps[("Steering", "T_align")] == ["Fyf"]
+    assert deps[("Steering", "T_assist_applied")] == ["T_assist"]
+
+
+def test_capabilities_are_declared_consistently(plant_fmus):
+    md = read_model_description(str(plant_fmus["Vehicle"]))
+    cs = md.coSimulation
+    assert not cs.canGetAndSetFMUstate and not cs.canSerializeFMUstate
+    assert cs.canHandleVariableCommunicationStepSize
+    assert float(md.defaultExperiment.stepSize) == 0.001
+    assert {c.name for c in md.logCategories} >= {"logStatusError", "logAll", "logEvents"}
+
+
+# ---------------------------------------------------------------- lifecycle
+
+
+def run_steps(slave, n, delta=0.0):
+    slave.set(delta=delta)
+    for _ in range(n):
+        slave.step(0.01)
+    return slave.get("x", "y", "psi", "r")
+
+
+def test_repeated_instantiate_reset_free(plant_fmus, open_fmu):
+    path = plant_fmus["Vehicle"]
+    ref = run_steps(open_fmu(path, name="ref", vx0=20.0), 50, 0.02)
+    for i in range(50):
+        s = make_slave(path, name=f"v{i}", vx0=20.0)
+        assert run_steps(s, 50, 0.02) == ref
+        s.fmu.reset()  # back to start values: the same run again gives the same result
+        s.time = 0.0
+        s.fmu.setupExperiment(startTime=0.0)
+        s.set(vx0=20.0)
+        s.fmu.enterInitializationMode()
+        s.fmu.exitInitializationMode()
+        assert run_steps(s, 50, 0.02) == ref
+        s.fmu.terminate()
+        s.free()
+
+
+def test_instances_in_one_process_are_independent(plant_fmus, open_fmu):
+    path = plant_fmus["Vehicle"]
+    alone_a = run_steps(open_fmu(path, name="a0", vx0=20.0), 100, 0.02)
+    alone_b = run_steps(open_fmu(path, name="b0", vx0=10.0), 100, -0.05)
+    a = open_fmu(path, name="a", vx0=20.0)
+    b = open_fmu(path, name="b", vx0=10.0)
+    a.set(delta=0.02)
+    b.set(delta=-0.05)
+    for _ in range(100):  # interleaved
+        a.step(0.01)
+        b.step(0.01)
+    assert a.get("x", "y", "psi", "r") == alone_a
+    assert b.get("x", "y", "psi", "r") == alone_b
+
+
+def test_unsupported_fmu_state_is_an_error(plant_fmus, open_fmu):
+    s = open_fmu(plant_fmus["Steering"])
+    with pytest.raises(FMICallException):
+        s.fmu.getFMUState()
+    assert any("canGetAndSetFMUstate=false" in m for m in s.callbacks.messages(fmi2Error))
+
+
+def test_wrong_guid_or_type_refused(plant_fmus):
+    path = plant_fmus["Vehicle"]
+    md = read_model_description(str(path))
+    cb = CapturingCallbacks()
+    fmu = FMU2Slave(
+        guid="{00000000-0000-0000-0000-000000000000}",
+        unzipDirectory=unzipped(path),
+        modelIdentifier=md.coSimulation.modelIdentifier,
+        instanceName="bad",
+    )
+    with pytest.raises(Exception, match="instantiate"):
+        fmu.instantiate(callbacks=cb.struct)
+    assert any("GUID mismatch" in m for m in cb.messages())
+    uri = Path(unzipped(path)).as_uri().encode()
+    comp = fmu.fmi2Instantiate(b"me", 0, md.guid.encode(), uri, byref(cb.struct), 0, 0)
+    assert comp is None  # fmi2ModelExchange
+    assert any("only fmuType fmi2CoSimulation" in m for m in cb.messages())
+    fmu.freeLibrary()
+
+
+# ---------------------------------------------------------------- set/get checks
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+def test_non_finite_input_refused_with_message(plant_fmus, open_fmu, value):
+    s = open_fmu(plant_fmus["Vehicle"], vx0=20.0)
+    with pytest.raises(FMICallException):
+        s.set(delta=value)
+    msg = s.callbacks.messages(fmi2Error)[-1]
+    assert "delta" in msg and "finite" in msg and "[-0.7, 0.7]" in msg
+    assert s.get1("delta") == 0.0  # refused: unchanged, and the instance keeps working
+    s.step(0.01)
+
+
+def test_out_of_range_input_refused_with_message(plant_fmus, open_fmu):
+    s = open_fmu(plant_fmus["Steering"])
+    with pytest.raises(FMICallException):
+        s.set(T_driver=10.0, T_assist=250.0)
+    msg = s.callbacks.messages(fmi2Error)[-1]
+    assert "T_assist" in msg and "250" in msg and "[-100, 100]" in msg
+    assert s.get("T_driver", "T_assist") == [0.0, 0.0]  # the whole call was refused
+
+
+def test_out_of_range_parameter_refused_before_init(plant_fmus, open_fmu):
+    s = open_fmu(plant_fmus["Vehicle"], initialize=False)
+    with pytest.raises(FMICallException):
+        s.set(m=-5.0)
+    assert "m = -5 refused" in s.callbacks.messages(fmi2Error)[-1]
+
+
+def test_fixed_parameter_refused_after_init_tunable_accepted(plant_fmus, open_fmu):
+    s = open_fmu(plant_fmus["Vehicle"], vx0=20.0)
+    with pytest.raises(FMICallException):
+        s.set(Cf=100000.0)
+    msg = s.callbacks.messages(fmi2Error)[-1]
+    assert "fixed parameter Cf" in msg and "stepComplete" in msg
+    s.set(mu=0.6)  # tunable
+    assert s.get1("mu") == 0.6
+    with pytest.raises(FMICallException):
+        s.set(ay=1.0)  # outputs are never settable
+
+
+def test_get_before_initialization_mode_is_an_error(plant_fmus, open_fmu):
+    s = open_fmu(plant_fmus["Vehicle"], initialize=False)
+    with pytest.raises(FMICallException):
+        s.get("x")
+    assert "not allowed in state instantiated" in s.callbacks.messages(fmi2Error)[-1]
+
+
+def test_outputs_follow_inputs_without_a_step(plant_fmus, open_fmu):
+    s = open_fmu(plant_fmus["Vehicle"], vx0=20.0)
+    assert s.get1("Fyf") == 0.0
+    s.set(delta=0.01)
+    fyf = s.get1("Fyf")
+    assert fyf == pytest.approx(160000.0 * 0.01, rel=0.01)  # linear tyre at small slip
+    # initialization mode too: outputs reflect the start values set so far
+    t = open_fmu(plant_fmus["Vehicle"], initialize=False)
+    t.fmu.setupExperiment(startTime=0.0)
+    t.fmu.enterInitializationMode()
+    t.set(vx0=12.0)
+    assert t.get1("vx") == 12.0
+    t.fmu.exitInitializationMode()
+
+
+def test_do_step_checks_time_and_step_size(plant_fmus, open_fmu):
+    s = open_fmu(plant_fmus["Steering"])
+    with pytest.raises(FMICallException):
+        s.fmu.doStep(currentCommunicationPoint=0.5, communicationStepSize=0.01)
+    assert "does not match the FMU time" in s.callbacks.messages(fmi2Error)[-1]
+    with pytest.raises(FMICallException):
+        s.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.0)
+    s.step(0.01)  # still usable; variable step sizes are fine
+    s.step(0.0037)
+    assert s.fmu.getRealStatus(fmi2LastSuccessfulTime) == pytest.approx(0.0137)
+
+
+def test_logging_categories(plant_fmus, open_fmu):
+    s = open_fmu(plant_fmus["Steering"], initialize=False)
+    s.fmu.setDebugLogging(True, ["logEvents"])
+    s.fmu.setupExperiment(startTime=0.0)
+    s.fmu.enterInitializationMode()
+    s.fmu.exitInitializationMode()
+    assert any(
+        r.category == "logEvents" and "initialized" in r.message for r in s.callbacks.records
+    )
+    with pytest.raises(FMICallException):
+        s.fmu.setDebugLogging(True, ["noSuchCategory"])
+    assert "noSuchCategory" in s.callbacks.messages(fmi2Error)[-1]
+
+
+def test_simulate_fmu_runs_steering(plant_fmus):
+    inp = np.array(
+        [(0.0, 1.0, 0.0, 0.0), (1.0, 1.0, 0.0, 0.0)],
+        dtype=[("time", float), ("T_driver", float), ("T_assist", float), ("Fyf", float)],
+    )
+    res = fmpy.simulate_fmu(
+        str(plant_fmus["Steering"]), stop_time=1.0, input=inp, output_interval=0.01
+    )
+    assert res["omega"][-1] == pytest.approx(1.0 / 0.4 * (1 - math.exp(-1.0 / 0.125)), rel=1e-6)
+
+
+# ---------------------------------------------------------------- a deliberately bad model
+
+BAD_TOML = """
+[model]
+name = "Bad"
+default_step = 0.01
+
+[[variable]]
+name = "u"
+causality = "input"
+start = 0.0
+min = -10.0
+max = 10.0
+
+[[variable]]
+name = "y"
+causality = "output"
+depends_on = ["u"]
+"""
+
+BAD_C = """
+#include <math.h>
+#include "scmil_model.h"
+#include "variables.h"
+const size_t scmil_model_state_size = sizeof(double);
+static void out(ScmilContext *c) { c->v[VR_y] = c->v[VR_u] > 1.0 ? log(-1.0) : 2.0 * c->v[VR_u]; }
+int scmil_model_initialize(ScmilContext *c, double t0) { (void)t0; out(c); return 0; }
+int scmil_model_update_outputs(ScmilContext *c) { out(c); return 0; }
+int scmil_model_do_step(ScmilContext *c, double t, double h) { (void)t; (void)h; out(c); return 0; }
+"""
+
+
+def _bad_spec(tmp_path, c_source=BAD_C):
+    (tmp_path / "variables.toml").write_text(BAD_TOML)
+    (tmp_path / "model.c").write_text(c_source)
+    return FmuSpec(
+        name="Bad", variables=tmp_path / "variables.toml", sources=[tmp_path / "model.c"]
+    )
+
+
+def test_non_finite_output_after_step_is_an_error_naming_it(tmp_path, open_fmu):
+    path = build_fmu(_bad_spec(tmp_path), tmp_path / "out")
+    s = open_fmu(path)
+    s.set(u=0.5)
+    assert s.get1("y") == 1.0  # lazily updated output
+    s.step(0.01)
+    s.set(u=2.0)
+    with pytest.raises(FMICallException):
+        s.step(0.01)
+    assert "output y is not finite" in s.callbacks.messages(fmi2Error)[-1]
+
+
+def test_compile_error_names_the_fmu(tmp_path):
+    with pytest.raises(BuildError, match=r"Bad: C compilation failed"):
+        build_fmu(_bad_spec(tmp_path, BAD_C + "\nthis is not C;\n"), tmp_path / "out")
+
+
+def test_ensure_built_rebuilds_only_on_change(tmp_path, capsys):
+    out = tmp_path / "out"
+    first = ensure_built(["Steering"], out)["Steering"]
+    assert "built Steering" in capsys.readouterr().out
+    mtime = first.stat().st_mtime_ns
+    ensure_built(["Steering"], out)
+    assert "built" not in capsys.readouterr().out and first.stat().st_mtime_ns == mtime
+    (out / ".Steering.inputs").write_text("stale\n")  # as if an input had changed
+    ensure_built(["Steering"], out)
+    assert "built Steering" in capsys.readouterr().out

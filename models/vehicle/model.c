@@ -36,7 +36,8 @@ static void rhs(const double *v, const double *s, double delta, double Fx, Eval 
     const double m = v[VR_m], Iz = v[VR_Iz], lf = v[VR_lf], lr = v[VR_lr];
     const double L = lf + lr, g = v[VR_g], mu = v[VR_mu];
     const double v_low = v[VR_v_low];
-    const double psi = s[SPSI], vx = s[SVX], vy = s[SVY], r = s[SR];
+    /* The state domain is vx >= 0 (no reverse gear); RK4 stages may probe slightly below. */
+    const double psi = s[SPSI], vx = fmax(s[SVX], 0.0), vy = s[SVY], r = s[SR];
 
     /* Low-speed guard: no division by a vanishing vx, and the tyres stop generating force at
      * standstill where vy and r relax to zero instead (see README). */
@@ -61,6 +62,11 @@ static void rhs(const double *v, const double *s, double delta, double Fx, Eval 
     e->ds[SY] = vx * sin(psi) + vy * cos(psi);
     e->ds[SPSI] = r;
     e->ds[SVX] = e->ax + vy * r;
+    if (vx <= 0.0 && e->ds[SVX] < 0.0) {
+        /* Standing still with more braking/resistance than drive: the brakes hold the car. */
+        e->ds[SVX] = 0.0;
+        e->ax = -vy * r;
+    }
     e->ds[SVY] = e->ay - vx * r;
     e->ds[SR] = (lf * e->Fyf * cd - lr * e->Fyr) / Iz - relax * r;
 }
