@@ -156,7 +156,7 @@ def build(
         finite = ca.logic_and(finite, ca.fabs(e) < ca.inf)  # NaN < inf is false
     ok = ca.logic_and(qp_ok > 0.5, finite)
     fail_time = ca.if_else(ok, 0, S["fail_time"] + dt)
-    hold = fail_time <= P["fallback_hold"]
+    hold = fail_time <= P["fallback_hold"] + 1e-9  # tolerance: fail_time is a sum of dt
     T_prev = S["T_prev"]
     ramp = T_prev - ca.sign(T_prev) * ca.fmin(ca.fabs(T_prev), P["fallback_ramp"] * dt)
     # fallback plan: previous plan shifted, clipped to the bounds (they may have been retuned)

@@ -1,0 +1,168 @@
+"""SharedController.fmu (generated C) against the Python reference (same CasADi Functions)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+
+from controller import codegen, step
+from controller.params import load_params
+from controller.reference import ControllerReference
+
+P = load_params()
+DT = P.Ts_ctrl
+REAL_OUT = ("T_assist", "LoHA", "LoSA", "T_mpc", "T_loha", "theta_ref", "de_y_dt")
+
+
+@pytest.fixture(scope="module")
+def fmu_path(tmp_path_factory):
+    from fmus.build import build_fmu
+
+    work = tmp_path_factory.mktemp("ctrl")
+    return build_fmu(codegen.fmu_spec(work / "src"), work)
+
+
+class Fmu:
+    def __init__(self, path, name="c"):
+        self.md = read_model_description(str(path))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.var = {v.name: v for v in self.md.modelVariables}
+        self.dir = extract(str(path))
+        self.s = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
+                           modelIdentifier=self.md.coSimulation.modelIdentifier,
+                           instanceName=name)
+        self.s.instantiate()
+        self.s.setupExperiment(startTime=0.0)
+        self.s.enterInitializationMode()
+
+    def set(self, values: dict) -> None:
+        reals = {k: v for k, v in values.items() if self.var[k].type == "Real"}
+        ints = {k: v for k, v in values.items() if self.var[k].type == "Integer"}
+        if reals:
+            self.s.setReal([self.vr[k] for k in reals], list(reals.values()))
+        if ints:
+            self.s.setInteger([self.vr[k] for k in ints], [int(v) for v in ints.values()])
+
+    def get(self) -> dict:
+        y = dict(zip(REAL_OUT, self.s.getReal([self.vr[n] for n in REAL_OUT]), strict=True))
+        st, it = self.s.getInteger([self.vr["mpc_status"], self.vr["mpc_iterations"]])
+        y["mpc_status"], y["mpc_iterations"] = float(st), float(it)
+        y["solve_time"], y["step_time"] = self.s.getReal([self.vr["solve_time"],
+                                                          self.vr["step_time"]])
+        return y
+
+    def close(self) -> None:
+        self.s.terminate()
+        self.s.freeInstance()
+
+
+def sweep(k: int, names) -> dict:
+    """A scripted input sequence: lane keeping on a curve, then a driver lane change under
+    changing collision risk, and a return (covers every arbitration region)."""
+    t = k * DT
+    u = {n: 0.0 for n in names}
+    kap = 1 / 500 * min(1.0, t / 2)
+    u.update(kappa=kap, vx=20.0 + 2 * math.sin(0.3 * t))
+    for i in range(1, P.N + 1):
+        u[f"kappa_preview_{i}"] = 1 / 500 * min(1.0, (t + i * P.Ts) / 2)
+    lc = 1.75 * (1 - math.cos(math.pi * min(max(t - 2, 0), 4) / 4))  # 0 -> 3.5 m over 4 s
+    back = 3.5 * min(max(t - 7, 0), 2) / 2
+    u["e_y"] = lc - back + 0.05 * math.sin(3 * t)
+    u["e_psi"] = 0.02 * math.sin(0.8 * t)
+    u.update(vy=0.1 * math.sin(t), r=20.0 * kap + 0.01 * math.sin(2 * t),
+             theta=0.3 * math.sin(0.8 * t), omega=0.24 * math.cos(0.8 * t))
+    u["T_driver"] = 3.0 * math.sin(math.pi * min(max(t - 1.8, 0), 6) / 6)
+    u["ttc_left"] = 2.0 if 3 < t < 4.5 else 50.0
+    return u
+
+
+def test_variables_and_metadata(fmu_path) -> None:
+    f = Fmu(fmu_path)
+    names = set(f.vr)
+    for n in step.input_names(P.N) + ("T_assist", "LoHA", "LoSA", "T_mpc", "T_loha",
+                                       "theta_ref", "mpc_status", "mpc_iterations",
+                                       "solve_time", "controller_enabled", "K_max", "N", "Ts"):
+        assert n in names, n
+    assert f.var["mpc_status"].type == "Integer" and f.var["controller_enabled"].type == "Integer"
+    assert f.var["T_driver"].causality == "input" and f.var["w_ey"].causality == "parameter"
+    assert f.var["w_ey"].variability == "tunable"
+    assert float(f.md.defaultExperiment.stepSize) == P.Ts_ctrl
+    f.s.freeInstance()
+
+
+def _run(fmu_path, n_steps: int, retune: dict[int, dict] | None = None):
+    retune = retune or {}
+    ref = ControllerReference()
+    f = Fmu(fmu_path)
+    names = ref.input_names
+    f.set(sweep(0, names))
+    f.s.exitInitializationMode()
+    y_ref0 = ref.initialize(sweep(0, names))
+    y_f0 = f.get()
+    rows = [(y_f0, y_ref0)]
+    for k in range(n_steps):
+        for name, val in retune.get(k, {}).items():
+            f.set({name: val})
+            ref.set_parameter(name, val)
+        u = sweep(k, names)
+        f.set(u)
+        f.s.doStep(k * DT, DT)
+        rows.append((f.get(), ref.step(u, DT)))
+    f.close()
+    return rows
+
+
+def test_fmu_equals_python_reference(fmu_path) -> None:
+    rows = _run(fmu_path, 1000)
+    worst = {n: 0.0 for n in REAL_OUT}
+    for yf, yr in rows:
+        for n in REAL_OUT:
+            worst[n] = max(worst[n], abs(yf[n] - yr[n]))
+        assert yf["mpc_status"] == yr["mpc_status"]
+        assert yf["mpc_iterations"] == yr["mpc_iterations"]
+    assert max(worst.values()) <= 1e-9, worst
+    # the sequence really exercised the arbitration and the torque
+    losa = np.array([yr["LoSA"] for _, yr in rows])
+    loha = np.array([yr["LoHA"] for _, yr in rows])
+    assert losa.min() < 0.05 and losa.max() > 0.95 and loha.max() > 0.9
+    assert max(abs(yr["T_assist"]) for _, yr in rows) > 5.0
+    assert max(yr["mpc_iterations"] for _, yr in rows) >= 2
+    assert all(yf["solve_time"] > 0 and yf["step_time"] >= yf["solve_time"] for yf, _ in rows[1:])
+
+
+def test_forced_failure_and_recovery_in_fmu(fmu_path) -> None:
+    """Retune T_max below |T_prev| with dT_max = 0: infeasible QP -> fallback, then recover."""
+    retune = {300: {"dT_max": 0.0, "T_max": 0.05}, 400: {"dT_max": 60.0, "T_max": 15.0}}
+    rows = _run(fmu_path, 450, retune)
+    status = np.array([yf["mpc_status"] for yf, _ in rows])
+    assert np.all(status[1:301] == 0)
+    assert np.any(status[301:401] != 0)
+    assert status[-1] == 0
+    for yf, yr in rows:
+        assert all(math.isfinite(v) for v in yf.values())
+        assert yf["mpc_status"] == yr["mpc_status"]
+        for n in REAL_OUT:
+            assert abs(yf[n] - yr[n]) <= 1e-9, n
+    assert all(abs(yf["T_assist"]) <= 0.05 + 1e-12 for yf, _ in rows[301:401])
+
+
+def test_disabled_controller_and_bad_step(fmu_path) -> None:
+    f = Fmu(fmu_path)
+    f.set({"controller_enabled": 0})
+    names = step.input_names(P.N)
+    f.set(sweep(300, names))
+    f.s.exitInitializationMode()
+    for k in range(10):
+        f.set(sweep(300 + k, names))
+        f.s.doStep(k * DT, DT)
+        y = f.get()
+        assert y["T_assist"] == 0.0 and y["T_mpc"] == 0.0 and y["T_loha"] == 0.0
+    from fmpy.fmi1 import FMICallException
+
+    with pytest.raises(FMICallException):
+        f.s.doStep(10 * DT, 2 * P.Ts)  # longer than the MPC step: refused
+    f.s.freeInstance()

@@ -1,0 +1,281 @@
+"""MPC of the shared controller against independent references (numpy/scipy re-implementations)."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+import scipy.linalg as sl
+from scipy.optimize import lsq_linear
+
+from controller import fuzzy, prediction_model, step
+from controller.params import MODEL_KEYS, load_params
+from controller.reference import ControllerReference
+
+P = load_params()
+N, TS, DT = P.N, P.Ts, P.Ts_ctrl
+
+
+def np_continuous(vx: float, p: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Second implementation of the prediction model, written from the equations."""
+    v = max(vx, p["vx_min"])
+    m, Iz, lf, lr, Cf, Cr = (p[k] for k in ("m", "Iz", "lf", "lr", "Cf", "Cr"))
+    J, B, ratio, trail = (p[k] for k in ("J", "B", "ratio", "trail"))
+    # d/dx of Fyf, Fyr over x = [vy, r, e_y, e_psi, theta, omega]
+    dFf = np.array([-Cf / v, -Cf * lf / v, 0, 0, Cf / ratio, 0])
+    dFr = np.array([-Cr / v, Cr * lr / v, 0, 0, 0, 0])
+    A = np.zeros((6, 6))
+    A[0] = (dFf + dFr) / m
+    A[0, 1] -= v
+    A[1] = (lf * dFf - lr * dFr) / Iz
+    A[2, 0], A[2, 3] = 1.0, v
+    A[3, 1] = 1.0
+    A[4, 5] = 1.0
+    A[5] = -trail / ratio * dFf / J
+    A[5, 5] -= B / J
+    Bw = np.zeros((6, 3))
+    Bw[5, 0] = Bw[5, 1] = 1 / J
+    Bw[3, 2] = -v
+    return A, Bw
+
+
+def np_discrete(vx: float, p: dict) -> tuple[np.ndarray, np.ndarray]:
+    A, Bw = np_continuous(vx, p)
+    M = np.zeros((9, 9))
+    M[:6, :6], M[:6, 6:] = A, Bw
+    E = sl.expm(M * TS)
+    return E[:6, :6], E[:6, 6:]
+
+
+def np_least_squares(x0, kap, T_d, T_prev, vx, p, w):
+    """The horizon cost as ||M U - b||^2 (independent dense condensing by simulation)."""
+    Ad, Bd = np_discrete(vx, p)
+    v = max(vx, p["vx_min"])
+    sw = np.sqrt([w["w_ey"], w["w_epsi"], w["w_vy"], w["w_r"], w["w_omega"]])
+    rows_M, rows_b = [], []
+    # x_k = Phi_k x0 + Gam_k U + c_k
+    Gam = np.zeros((6, N))
+    c = np.array(x0, float)
+    for k in range(N):
+        kbar = 0.5 * (kap[k] + kap[k + 1])
+        Gam = Ad @ Gam
+        Gam[:, k] += Bd[:, 0]
+        c = Ad @ c + Bd[:, 1] * T_d + Bd[:, 2] * kbar
+        sel = [2, 3, 0, 1, 5]
+        off = np.zeros(5)
+        off[3] = -v * kbar
+        rows_M.append(sw[:, None] * Gam[sel])
+        rows_b.append(-sw * (c[sel] + off))
+    rows_M.append(np.sqrt(w["w_T"]) * np.eye(N))
+    rows_b.append(np.zeros(N))
+    D = np.eye(N) - np.eye(N, k=-1)
+    e0 = np.zeros(N)
+    e0[0] = T_prev
+    rows_M.append(np.sqrt(w["w_dT"]) * D)
+    rows_b.append(np.sqrt(w["w_dT"]) * e0)
+    return np.vstack(rows_M), np.concatenate(rows_b)
+
+
+def inputs(e_y=0.0, e_psi=0.0, vx=20.0, kappa=0.0, T_driver=0.0, ttc=100.0, kappa_slope=0.0,
+           **kw) -> dict:
+    u = {n: 0.0 for n in step.input_names(N)}
+    u.update(e_y=e_y, e_psi=e_psi, vx=vx, kappa=kappa, T_driver=T_driver, ttc_left=ttc)
+    for k in range(1, N + 1):
+        u[f"kappa_preview_{k}"] = kappa + kappa_slope * k
+    u.update(kw)
+    return u
+
+
+@pytest.fixture(scope="module")
+def fns() -> step.ControllerFunctions:
+    return step.build(P, fuzzy.load_arbitration())
+
+
+@pytest.mark.parametrize("vx", [0.5, 3.0, 8.0, 20.0, 45.0])
+def test_discretisation_matches_scipy_expm(vx: float) -> None:
+    p = {k: ca.SX.sym(k) for k in MODEL_KEYS}
+    v = ca.SX.sym("vx")
+    Ad, Bd = prediction_model.discrete(v, p, TS)
+    f = ca.Function("f", [v, *p.values()], [Ad, Bd])
+    ad, bd = (np.array(x) for x in f(vx, *P.model.values()))
+    ad_ref, bd_ref = np_discrete(vx, P.model)
+    # truncation of the scaled Taylor series is ~1e-13 relative; 1e-10 leaves margin
+    np.testing.assert_allclose(ad, ad_ref, rtol=0, atol=1e-10 * max(1, np.abs(ad_ref).max()))
+    np.testing.assert_allclose(bd, bd_ref, rtol=0, atol=1e-10 * max(1, np.abs(bd_ref).max()))
+
+
+def _qp_case(ref: ControllerReference, u: dict, T_prev: float) -> tuple[np.ndarray, np.ndarray]:
+    lay = step.StateLayout(N)
+    ref.initialize(u)
+    ref.s[lay.index("T_prev")] = T_prev
+    kap = [u["kappa"]] + [u[f"kappa_preview_{k}"] for k in range(1, N + 1)]
+    x0 = [u[n] for n in prediction_model.STATE_NAMES]
+    w = {k: ref.p[step.PARAM_NAMES.index(k)] for k in step.PARAM_NAMES}
+    M, b = np_least_squares(x0, kap, u["T_driver"], T_prev, u["vx"], P.model, w)
+    return M, b
+
+
+CASES = [
+    dict(e_y=0.05, e_psi=0.002, vx=20.0, kappa=1 / 500, T_driver=0.5),
+    dict(e_y=-0.1, e_psi=-0.01, vx=12.0, kappa=-1 / 200, vy=0.05, r=-0.05, theta=-0.05),
+    dict(e_y=0.0, vx=20.0, kappa=0.0, kappa_slope=1 / 500 / 10),  # entering a curve
+    dict(e_y=0.02, vx=30.0, kappa=0.0, omega=0.1, T_driver=-1.0),
+]
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_unconstrained_solution_equals_dense_least_squares(fns, case) -> None:
+    ref = ControllerReference(functions=fns)
+    ref.set_parameter("dT_max", 1e4)  # rate bounds far away: the QP is unconstrained
+    u = inputs(**case)
+    M, b = _qp_case(ref, u, T_prev=0.3)
+    U_ref = np.linalg.lstsq(M, b, rcond=None)[0]
+    y = ref.step(u, DT)
+    U = np.array(ref.last_qp["sol"]["x"]).ravel()
+    assert np.abs(U).max() < 0.9 * P.tunable["T_max"]  # really inactive
+    assert y["mpc_status"] == 0 and ref.last_qp["stats"]["success"]
+    np.testing.assert_allclose(U, U_ref, rtol=0, atol=1e-6)
+    assert y["T_mpc"] == pytest.approx(U_ref[0], abs=1e-6)
+    # theta_ref = predicted theta one MPC step ahead, from the independent model
+    Ad, Bd = np_discrete(u["vx"], P.model)
+    x1 = Ad @ [u[n] for n in prediction_model.STATE_NAMES] + Bd @ [
+        U_ref[0], u["T_driver"], 0.5 * (u["kappa"] + u["kappa_preview_1"])]
+    assert y["theta_ref"] == pytest.approx(x1[4], abs=1e-8)
+
+
+def test_torque_bound_active_matches_bounded_least_squares(fns) -> None:
+    ref = ControllerReference(functions=fns)
+    ref.set_parameter("dT_max", 1e4)
+    u = inputs(e_y=-1.2, e_psi=-0.05, vx=20.0, kappa=1 / 150)
+    M, b = _qp_case(ref, u, T_prev=0.0)
+    T_max = P.tunable["T_max"]
+    free = np.linalg.lstsq(M, b, rcond=None)[0]
+    assert np.abs(free).max() > T_max  # the unconstrained optimum violates the bound
+    bounded = lsq_linear(M, b, bounds=(-T_max, T_max), method="bvls", tol=1e-14).x
+    y = ref.step(u, DT)
+    U = np.array(ref.last_qp["sol"]["x"]).ravel()
+    assert y["mpc_status"] == 0
+    assert np.isclose(np.abs(U).max(), T_max, atol=1e-9)  # bound active
+    np.testing.assert_allclose(U, bounded, rtol=0, atol=1e-6)
+    assert abs(y["T_assist"]) <= T_max + 1e-12
+
+
+def test_rate_bound_limits_first_move(fns) -> None:
+    ref = ControllerReference(functions=fns)
+    u = inputs(e_y=-0.8, vx=20.0)
+    ref.initialize(u)
+    T_prev = 0.0
+    for _ in range(5):
+        y = ref.step(u, DT)
+        assert y["mpc_status"] == 0
+        assert abs(y["T_mpc"] - T_prev) <= P.tunable["dT_max"] * DT + 1e-9
+        T_prev = y["T_mpc"]
+    # a large error keeps pushing at the full rate
+    assert T_prev == pytest.approx(5 * P.tunable["dT_max"] * DT, abs=1e-6)
+    U = np.array(ref.last_qp["sol"]["x"]).ravel()
+    assert np.all(np.abs(np.diff(U)) <= P.tunable["dT_max"] * TS + 1e-9)
+
+
+def test_iteration_limit_failure_uses_shifted_plan_then_ramps(fns) -> None:
+    """Forced failure: the same QP with qrqp limited to 1 iteration cannot meet active bounds."""
+    ok = ControllerReference(functions=fns)
+    u0 = inputs(e_y=0.3, vx=20.0, kappa=1 / 300)
+    ok.initialize(u0)
+    for _ in range(30):
+        ok.step(u0, DT)
+    weak = step.build(P, fuzzy.load_arbitration(), qp_max_iter=1)
+    bad = ControllerReference(functions=weak)
+    bad.p, bad.s = ok.p.copy(), ok.s.copy()
+    lay = step.StateLayout(N)
+    plan = bad.s[:N].copy()
+    u = inputs(e_y=-1.5, e_psi=-0.1, vx=20.0, kappa=1 / 300)  # many bounds become active
+    y = bad.step(u, DT)
+    assert not bad.last_qp["stats"]["success"]
+    assert y["mpc_status"] == step.STATUS_HOLD
+    a = DT / TS
+    assert y["T_mpc"] == pytest.approx((1 - a) * plan[0] + a * plan[1], abs=1e-12)
+    n_hold = int(round(P.tunable["fallback_hold"] / DT))
+    statuses, torques = [y["mpc_status"]], [y["T_mpc"]]
+    for _ in range(n_hold + 60):
+        y = bad.step(u, DT)
+        assert all(np.isfinite(list(y.values())))
+        statuses.append(y["mpc_status"])
+        torques.append(y["T_mpc"])
+    assert statuses[n_hold - 1] == step.STATUS_HOLD and statuses[n_hold] == step.STATUS_RAMP
+    assert statuses[-1] == step.STATUS_RAMP
+    ramp = np.abs(np.diff(torques[n_hold + 1:]))
+    assert ramp.max() <= P.tunable["fallback_ramp"] * DT + 1e-12
+    assert torques[-1] == 0.0  # ramped all the way down
+    # recovery: a working solver clears the fallback on the next step
+    ok.s = bad.s.copy()
+    assert ok.step(u, DT)["mpc_status"] == 0
+    assert ok.s[lay.index("fail_time")] == 0.0
+
+
+def test_infeasible_bounds_are_a_failure_not_nan(fns) -> None:
+    """T_max retuned below |T_prev| with no rate allowance: no feasible first move."""
+    ref = ControllerReference(functions=fns)
+    u = inputs(e_y=0.4, vx=20.0)
+    ref.initialize(u)
+    for _ in range(20):
+        y = ref.step(u, DT)
+    assert abs(y["T_mpc"]) > 2.0
+    ref.set_parameter("dT_max", 0.0)
+    ref.set_parameter("T_max", 1.0)
+    y = ref.step(u, DT)
+    assert y["mpc_status"] != 0
+    assert all(np.isfinite(list(y.values())))
+    assert abs(y["T_assist"]) <= 1.0 + 1e-12
+
+
+def test_post_treats_nan_solution_as_failure(fns) -> None:
+    ref = ControllerReference(functions=fns)
+    u = inputs(e_y=0.2)
+    ref.initialize(u)
+    ref.step(u, DT)
+    uv = np.array([u[n] for n in ref.input_names])
+    nan = np.full(N, np.nan)
+    res = fns.post(u=uv, dt=DT, p=ref.p, s=ref.s, aux=np.zeros(N + 1), U=nan, lam_x=nan,
+                   lam_a=nan, qp_ok=1.0)
+    y = np.array(res["y"]).ravel()
+    s_next = np.array(res["s_next"]).ravel()
+    assert np.all(np.isfinite(y)) and np.all(np.isfinite(s_next))
+    assert y[step.OUTPUT_NAMES.index("mpc_status")] == step.STATUS_HOLD
+
+
+def test_controller_disabled_outputs_zero_torque(fns) -> None:
+    ref = ControllerReference(functions=fns)
+    ref.set_parameter("controller_enabled", 0)
+    u = inputs(e_y=0.5, T_driver=2.0)
+    ref.initialize(u)
+    for _ in range(5):
+        y = ref.step(u, DT)
+    assert y["T_assist"] == 0.0 and y["T_mpc"] == 0.0 and y["T_loha"] == 0.0
+    assert 0.0 <= y["LoSA"] <= 1.0
+
+
+def test_loha_torque_is_paper_equation_1(fns) -> None:
+    ref = ControllerReference(functions=fns)
+    u = inputs(e_y=0.5, T_driver=3.0, ttc=1.0, theta=0.2, omega=0.3, e_psi=0.02)
+    ref.initialize(u)
+    y = ref.step(u, DT)
+    pm = P.model
+    K = pm["trail"] * pm["Cf"] / pm["ratio"] ** 2
+    K_loha = y["LoHA"] * P.tunable["K_max"]
+    B_eq = pm["B"] * np.sqrt((K + K_loha) / K)
+    assert y["LoHA"] > 0.4
+    expected = K_loha * (y["theta_ref"] - u["theta"]) - (B_eq - pm["B"]) * u["omega"]
+    assert y["T_loha"] == pytest.approx(expected, abs=1e-12)
+    assert y["T_assist"] == pytest.approx(
+        np.clip(y["LoSA"] * y["T_mpc"] + y["T_loha"], -15, 15), abs=1e-12)
+
+
+def test_bad_params_file_is_a_clear_error(tmp_path) -> None:
+    text = P.source.read_text().replace("N = 20", "N = 1")
+    bad = tmp_path / "params.toml"
+    bad.write_text(text)
+    with pytest.raises(ValueError, match=r"params.toml: \[structure\] N"):
+        load_params(bad)
+    bad.write_text(P.source.read_text().replace("w_ey = ", "w_eyy = "))
+    with pytest.raises(ValueError, match=r"\[tunable\] missing \['w_ey'\]"):
+        load_params(bad)
