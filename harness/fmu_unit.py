@@ -66,10 +66,13 @@ class FmuError(RuntimeError):
 
 
 # -- logging: one callbacks struct for every instance, dispatched by instance name ------------
-# FMPy's native logger proxy (which formats the variadic message) keeps a single, global Python
-# target, so every instance shares one callback and messages are routed by instance name.
+# FMPy's native logger proxy (which formats the variadic message) keeps ONE process-global Python
+# target, so every instance shares one callback and messages are routed by instance name. Other
+# code (tests, plain FMPy) may install its own target; we re-install ours at every instantiate,
+# so our FMUs never log into a callback that may have been freed.
 _instances: weakref.WeakValueDictionary[str, FmuUnit] = weakref.WeakValueDictionary()
 _callbacks: fmi2CallbackFunctions | None = None
+_logger_fn: Any = None
 
 
 def _log_message(env: Any, instance: bytes, status: int, category: bytes, message: bytes) -> None:
@@ -87,16 +90,18 @@ def _log_message(env: Any, instance: bytes, status: int, category: bytes, messag
 
 
 def _shared_callbacks() -> fmi2CallbackFunctions:
-    global _callbacks
+    """Our callbacks struct, with our logger (re)installed as the proxy's global target."""
+    global _callbacks, _logger_fn
+    from fmpy.logging import addLoggerProxy
+
     if _callbacks is None:
+        _logger_fn = fmi2CallbackLoggerTYPE(_log_message)
         cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(_log_message)
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
-        from fmpy.logging import addLoggerProxy
-
-        addLoggerProxy(ctypes.byref(cb))
         _callbacks = cb
+    _callbacks.logger = _logger_fn  # undo the proxy substitution so that the proxy re-targets
+    addLoggerProxy(ctypes.byref(_callbacks))
     return _callbacks
 
 
