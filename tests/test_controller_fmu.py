@@ -166,3 +166,18 @@ def test_disabled_controller_and_bad_step(fmu_path) -> None:
     with pytest.raises(FMICallException):
         f.s.doStep(10 * DT, 2 * P.Ts)  # longer than the MPC step: refused
     f.s.freeInstance()
+
+
+def test_portmap_fits_the_fmu_and_the_horizon(fmu_path) -> None:
+    from harness.portmap import PORTMAP_DIR, bind, load_portmap
+
+    md = read_model_description(str(fmu_path))
+    pm = bind(load_portmap(PORTMAP_DIR / "SharedController.toml"), md, fmu_path)
+    assert [b.name for b in pm.inputs] == list(step.input_names(P.N))
+    fmu_inputs = [v.name for v in md.modelVariables if v.causality == "input"]
+    assert sorted(fmu_inputs) == sorted(b.variable for b in pm.inputs)
+    outs = {b.name for b in pm.outputs}
+    assert {"T_assist", "LoHA", "LoSA", "mpc_status", "mpc_iterations", "solve_time"} <= outs
+    # harness.run reads the preview spacing from the first preview input's description
+    desc = next(v.description for v in md.modelVariables if v.name == "kappa_preview_1")
+    assert f"= {P.Ts:.3g} s ahead" in desc
