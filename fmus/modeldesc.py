@@ -240,12 +240,12 @@ def load(path: Path | str) -> ModelInfo:
             )
         )
     inputs = {v.name for v in info.variables if v.causality == "input"}
-    for v in info.variables:
+    for i, v in enumerate(info.variables):
         for d in v.depends_on:
             if d not in inputs:
                 raise ModelDescriptionError(
-                    f"{path}: variable {v.name!r} key 'depends_on': {d!r} is not an input "
-                    f"(inputs: {sorted(inputs)})"
+                    f"{path}: variable #{i + 1} ({v.name!r}) key 'depends_on': {d!r} is not "
+                    f"an input (inputs: {sorted(inputs)})"
                 )
     return info
 

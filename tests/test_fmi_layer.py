@@ -16,6 +16,8 @@ from fmpy.fmi2 import FMU2Slave, fmi2Error, fmi2LastSuccessfulTime
 from fmpy.validation import validate_fmu
 
 from fmus.build import BuildError, build_fmu, ensure_built
+from fmus.modeldesc import ModelDescriptionError
+from fmus.modeldesc import load as load_variables
 from fmus.spec import FmuSpec
 
 
@@ -297,3 +299,45 @@ def test_ensure_built_rebuilds_only_on_change(tmp_path, capsys):
     (out / ".Steering.inputs").write_text("stale\n")  # as if an input had changed
     ensure_built(["Steering"], out)
     assert "built Steering" in capsys.readouterr().out
+
+
+# ---------------------------------------------------------------- variables.toml validation
+
+GOOD_VAR = 'name = "w"\ncausality = "input"\nstart = 0.0\n'
+
+
+@pytest.mark.parametrize(
+    "variable, expected",
+    [
+        ('name = "u"\ncausality = "inptu"\nstart = 0.0\n', "key 'causality'"),
+        ('name = "u"\ncausality = "input"\n', "missing key 'start'"),
+        (
+            'name = "u"\ncausality = "input"\nstart = 5.0\nmax = 1.0\n',
+            "key 'start' (5.0) is outside",
+        ),
+        ('name = "u"\ncausality = "input"\nstart = 0.0\nunit = "furlong"\n', "unknown symbol"),
+        ('name = "u"\ncausality = "input"\nstart = 0.0\nsart = 1\n', "unknown key(s) ['sart']"),
+        ('name = "2u"\ncausality = "input"\nstart = 0.0\n', "key 'name'"),
+        ('name = "y"\ncausality = "output"\ndepends_on = ["nope"]\n', "'nope' is not an input"),
+        ('name = "u"\ncausality = "input"\nstart = "zero"\n', "key 'start' must be a number"),
+    ],
+)
+def test_variables_toml_errors_name_file_variable_and_key(tmp_path, variable, expected):
+    path = tmp_path / "variables.toml"
+    path.write_text(
+        '[model]\nname = "M"\ndefault_step = 0.01\n\n[[variable]]\n'
+        + GOOD_VAR
+        + "\n[[variable]]\n"
+        + variable
+    )
+    with pytest.raises(ModelDescriptionError) as info:
+        load_variables(path)
+    msg = str(info.value)
+    assert str(path) in msg and "variable #2" in msg and expected in msg
+
+
+def test_units_are_defined_with_si_exponents(plant_fmus):
+    md = read_model_description(str(plant_fmus["Steering"]))
+    units = {u.name: u.baseUnit for u in md.unitDefinitions}
+    assert units["N.m.s/rad"].kg == 1 and units["N.m.s/rad"].m == 2
+    assert units["N.m.s/rad"].s == -1 and units["N.m.s/rad"].rad == -1
