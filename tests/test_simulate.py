@@ -1,0 +1,123 @@
+"""``scmil simulate`` end to end: outputs, parameters, swapped port maps, clear errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harness import simulate as sim
+from harness.simulate import PROFILE_DIR
+
+
+@pytest.fixture(scope="session")
+def fmu_args(request) -> list[str]:
+    try:
+        paths = request.getfixturevalue("plant_fmus")
+    except pytest.FixtureLookupError:
+        from fmus.build import ensure_built
+
+        paths = ensure_built(["Vehicle", "Steering"])
+    return ["--vehicle", str(paths["Vehicle"]), "--steering", str(paths["Steering"]), "-q"]
+
+
+def _read(path: Path) -> dict[str, np.ndarray]:
+    d = np.genfromtxt(path, delimiter=",", names=True)
+    return {n: d[n] for n in d.dtype.names}
+
+
+def test_demo_profile_writes_timeseries_and_plot(tmp_path, fmu_args, capsys):
+    rc = sim.main(
+        [str(PROFILE_DIR / "steer_step.csv"), "--duration", "2", "--out", str(tmp_path), *fmu_args]
+    )
+    assert rc == 0
+    header = (tmp_path / "timeseries.csv").read_text().splitlines()[0].split(",")
+    assert header[:2] == ["time", "T_driver"]
+    for name in ("x", "y", "psi", "vx", "vy", "r", "ax", "ay", "Fyf", "theta", "omega", "delta"):
+        assert name in header
+    d = _read(tmp_path / "timeseries.csv")
+    assert len(d["time"]) == 2001 and d["time"][-1] == pytest.approx(2.0)
+    assert d["T_driver"][1500] == pytest.approx(2.0) and d["theta"][-1] > 0.05
+    assert (tmp_path / "timeseries.png").stat().st_size > 1000
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_parameters_and_record_interval(tmp_path, fmu_args):
+    args = [str(PROFILE_DIR / "steer_step.csv"), "--duration", "1.5", "--no-plot"]
+    args += ["--param", "steering.ratio=10", "--record", "0.01", "--out", str(tmp_path)]
+    assert sim.main(args + fmu_args) == 0
+    d = _read(tmp_path / "timeseries.csv")
+    assert len(d["time"]) == 151
+    np.testing.assert_allclose(d["delta"], d["theta"] / 10, rtol=1e-10, atol=1e-15)
+
+
+def test_third_party_port_map_swaps_the_vehicle_interface(tmp_path, fmu_args):
+    pm = tmp_path / "car.toml"
+    pm.write_text(
+        """
+[fmu]
+model = "Vehicle"
+[inputs]
+delta = { variable = "delta", unit = "rad" }
+[outputs]
+Fyf = { variable = "Fyf", unit = "N" }
+y = { variable = "y", unit = "m" }
+speed_kmh = { variable = "vx", unit = "km/h", fmu_unit = "m/s", scale = 3.6 }
+"""
+    )
+    args = [str(PROFILE_DIR / "steer_step.csv"), "--duration", "2", "--no-plot", "--out"]
+    assert sim.main(args + [str(tmp_path), "--portmap", f"vehicle={pm}"] + fmu_args) == 0
+    header = (tmp_path / "timeseries.csv").read_text().splitlines()[0].split(",")
+    assert header == ["time", "T_driver", "Fyf", "y", "speed_kmh"] + [
+        "theta", "omega", "delta", "T_assist_applied", "T_align"
+    ]  # fmt: skip
+    d = _read(tmp_path / "timeseries.csv")
+    assert d["speed_kmh"][0] == pytest.approx(72.0) and d["y"][-1] > 0
+
+
+def _error(capsys, argv: list[str], code: int = 2) -> str:
+    assert sim.main(argv) == code
+    return capsys.readouterr().err
+
+
+def test_clear_errors(tmp_path, fmu_args, capsys):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time,T_driver\n0,0\n1,two\n")
+    err = _error(capsys, [str(bad), *fmu_args])
+    assert f"{bad}:3: column 2 (T_driver): 'two' is not a number" in err
+    good = str(PROFILE_DIR / "steer_step.csv")
+    err = _error(capsys, [good, "--param", "vehicle.m=heavy", *fmu_args])
+    assert "--param 'vehicle.m=heavy': 'heavy' is not a number" in err
+    err = _error(capsys, [good, "--param", "vehicle.mass=1500", *fmu_args])
+    assert "unknown parameter 'mass'" in err
+    typo = tmp_path / "typo.csv"
+    typo.write_text("time,T_drive\n0,1\n")
+    err = _error(capsys, [str(typo), *fmu_args])
+    assert "profile column 'T_drive' matches no free input" in err and "'T_driver'" in err
+    pm = tmp_path / "deg.toml"
+    pm.write_text(
+        '[inputs]\ndelta = { variable = "delta", unit = "deg", fmu_unit = "rad", '
+        "scale = 57.29577951308232 }\n"
+        '[outputs]\nFyf = { variable = "Fyf", unit = "N" }\n'
+    )
+    err = _error(capsys, [good, "--portmap", f"vehicle={pm}", *fmu_args])
+    assert "unit mismatch, steering.delta is in 'rad' but vehicle.delta expects 'deg'" in err
+    err = _error(capsys, [good, "--duration", "1", "--step", "0.0007", *fmu_args])
+    assert "is not a positive integer multiple of the base step" in err
+
+
+def test_failed_run_writes_partial_results(tmp_path, fmu_args, capsys):
+    prof = tmp_path / "brake.csv"
+    prof.write_text("time,Fx\n0,0\n0.5,0\n0.6,-45000\n")  # beyond the declared -30 kN limit
+    rc = sim.main([str(prof), "--duration", "1", "--out", str(tmp_path), *fmu_args])
+    err = capsys.readouterr().err
+    assert (
+        rc == 1
+        and "simulation failed" in err
+        and "Fx = -30150" in err
+        and "outside the allowed range" in err
+    )
+    d = _read(tmp_path / "timeseries.csv")
+    # refused when set at t = 0.567 s (phase 1): rows 0 .. 0.566 s are kept
+    assert d["time"][-1] == pytest.approx(0.566) and len(d["time"]) == 567
