@@ -227,3 +227,27 @@ def test_failing_fmu_mid_run_keeps_results_and_commands_safe_state(fmu_paths):
     assert len(rec) == 234 and rec["time"][-1] == pytest.approx(0.233)
     assert rec["theta"][-1] > 0.0  # the results before the failure are real
     assert ste.assist_after_safe == 0.0 and ste.terminated
+
+
+def test_integer_outputs_are_read_in_port_order(fmu_paths):
+    if "SharedController" not in fmu_paths:
+        pytest.skip("SharedController FMU not built")
+    ctrl = FmuUnit(fmu_paths["SharedController"], name="ctrl", step_size=0.01)
+    names = [p.name for p in ctrl.outputs]
+    ints = [i for i, n in enumerate(names) if n in ("mpc_status", "mpc_iterations")]
+    assert len(ints) == 2
+    ctrl.initialize(0.0)
+    try:
+        ctrl.set_inputs([p.start for p in ctrl.inputs])
+        ctrl.step(0.0, 0.01)
+        y = ctrl.get_outputs()
+        fmu = ctrl._fmu
+        md = ctrl.model_description
+        vr = {v.name: v.valueReference for v in md.modelVariables}
+        direct_int = fmu.getInteger([vr[names[i]] for i in ints])
+        direct_real = fmu.getReal([vr[n] for i, n in enumerate(names) if i not in ints])
+    finally:
+        ctrl.terminate()
+    assert len(y) == len(names)
+    assert [y[i] for i in ints] == [float(v) for v in direct_int]
+    assert [v for i, v in enumerate(y) if i not in ints] == direct_real
