@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 from ctypes import byref
 from pathlib import Path
 
@@ -15,7 +16,8 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2Error, fmi2LastSuccessfulTime
 from fmpy.validation import validate_fmu
 
-from fmus.build import BuildError, build_fmu, ensure_built
+from fmus.build import BuildError, build_fmu, ensure_built, registry
+from fmus.build import main as build_main
 from fmus.modeldesc import ModelDescriptionError
 from fmus.modeldesc import load as load_variables
 from fmus.spec import FmuSpec
@@ -341,3 +343,20 @@ def test_units_are_defined_with_si_exponents(plant_fmus):
     units = {u.name: u.baseUnit for u in md.unitDefinitions}
     assert units["N.m.s/rad"].kg == 1 and units["N.m.s/rad"].m == 2
     assert units["N.m.s/rad"].s == -1 and units["N.m.s/rad"].rad == -1
+
+
+def test_missing_controller_codegen_is_skipped_with_reason(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "controller.codegen", None)  # import now fails
+    specs = registry(tmp_path)
+    assert {s.name for s in specs} == {"Vehicle", "Steering"}
+    assert "skipping SharedController: module controller.codegen" in capsys.readouterr().out
+    with pytest.raises(BuildError, match="cannot build SharedController"):
+        registry(tmp_path, ["SharedController"])
+
+
+def test_scmil_build_command(tmp_path, capsys):
+    assert build_main(["--out", str(tmp_path), "--only", "Steering"]) == 0
+    assert (tmp_path / "Steering.fmu").is_file()
+    assert "sha256" in capsys.readouterr().out
+    assert build_main(["--out", str(tmp_path), "--only", "Nope"]) == 1
+    assert "unknown FMU name(s) ['Nope']" in capsys.readouterr().err
