@@ -99,13 +99,13 @@ class Road:
         s_k[i0] = 0.0
         for i in range(i0, n - 1):
             x[i + 1], y[i + 1], psi[i + 1] = _advance(
-                x[i], y[i], psi[i], k_k[i], dk_k[i], s_k[i + 1] - s_k[i])
+                x[i], y[i], psi[i], k_k[i], dk_k[i], s_k[i + 1] - s_k[i]
+            )
         for i in range(i0, 0, -1):
             # step back over [s_{i-1}, s_i] using the curvature polynomial of knot i-1
             h = s_k[i] - s_k[i - 1]
             k_end = k_k[i - 1] + dk_k[i - 1] * h
-            x[i - 1], y[i - 1], psi[i - 1] = _advance(
-                x[i], y[i], psi[i], k_end, dk_k[i - 1], -h)
+            x[i - 1], y[i - 1], psi[i - 1] = _advance(x[i], y[i], psi[i], k_end, dk_k[i - 1], -h)
         self._s = s_k
         self._x, self._y, self._psi = x, y, psi
         self._k, self._dk = k_k, dk_k
@@ -125,8 +125,9 @@ class Road:
     def pose(self, s: float) -> tuple[float, float, float, float]:
         """``(x, y, psi, kappa)`` of the reference path at arc length ``s``."""
         i = self._index(s)
-        x, y, psi = _advance(self._x[i], self._y[i], self._psi[i], self._k[i], self._dk[i],
-                             s - self._s[i])
+        x, y, psi = _advance(
+            self._x[i], self._y[i], self._psi[i], self._k[i], self._dk[i], s - self._s[i]
+        )
         return x, y, psi, self._k[i] + self._dk[i] * (s - self._s[i])
 
     def to_global(self, s: float, d: float) -> tuple[float, float, float]:
@@ -170,8 +171,9 @@ class Road:
         return s, d
 
 
-def _advance(x: float, y: float, psi: float, k0: float, dk: float, h: float
-             ) -> tuple[float, float, float]:
+def _advance(
+    x: float, y: float, psi: float, k0: float, dk: float, h: float
+) -> tuple[float, float, float]:
     """Pose after arc length ``h`` (may be negative) with curvature ``k0 + dk*sigma``."""
     cx = cy = 0.0
     for xi, w in zip(_GL_X, _GL_W, strict=True):
@@ -193,13 +195,22 @@ class RoadUnit(PythonUnit):
 
     feedthrough = True
 
-    def __init__(self, road: Road, preview_n: int = 0, preview_dt: float = 0.05,
-                 name: str = "road", step_size: float | None = None) -> None:
+    def __init__(
+        self,
+        road: Road,
+        preview_n: int = 0,
+        preview_dt: float = 0.05,
+        name: str = "road",
+        step_size: float | None = None,
+    ) -> None:
         self.road = road
         self.preview_n = int(preview_n)
         self.preview_dt = float(preview_dt)
         self.inputs = (
-            Port("x", "m"), Port("y", "m"), Port("psi", "rad"), Port("vx", "m/s", 20.0),
+            Port("x", "m"),
+            Port("y", "m"),
+            Port("psi", "rad"),
+            Port("vx", "m/s", 20.0),
         )
         self.outputs = (
             Port("e_y", "m", description="lateral error from the ego-lane centre, left +"),
@@ -208,8 +219,11 @@ class RoadUnit(PythonUnit):
             Port("s", "m", description="arc length of the foot point"),
             Port("lane_index", "", description="lane of the reference point (0 = ego)"),
         ) + tuple(
-            Port(f"kappa_preview_{k}", "1/m",
-                 description=f"path curvature {k}*{self.preview_dt} s ahead")
+            Port(
+                f"kappa_preview_{k}",
+                "1/m",
+                description=f"path curvature {k}*{self.preview_dt} s ahead",
+            )
             for k in range(1, self.preview_n + 1)
         )
         self.step_size = step_size
@@ -229,8 +243,7 @@ class RoadUnit(PythonUnit):
         y["e_psi"] = wrap_angle(u["psi"] - psi_c)
         y["kappa"] = k
         y["s"] = s
-        y["lane_index"] = float(min(max(math.floor(d / road.lane_width + 0.5), 0),
-                                    road.lanes - 1))
+        y["lane_index"] = float(min(max(math.floor(d / road.lane_width + 0.5), 0), road.lanes - 1))
         if self.preview_n:
             ds = max(u["vx"], 0.0) * self.preview_dt
             for j in range(1, self.preview_n + 1):

@@ -1,0 +1,243 @@
+"""Driver model: lane-change intention, preview path following, arm impedance, release.
+
+Three layers, from slow to fast:
+
+1. **Intention** from the scenario's events, in order: ``lane_change`` (to the left lane) at a
+   time or when the bumper gap to a named vehicle falls to a value; ``return`` (to the ego lane)
+   at a time or once a named vehicle is passed by a margin (ego rear ahead of its front). The
+   driver's target lateral offset ``target_d`` moves between lane centres along a half-cosine
+   of duration ``lc_duration`` (a smooth lane-change path, peak lateral acceleration
+   ``W*pi^2/(2*T^2)``). ``intention`` is 1 from the start of a lane change to the start of the
+   return (or an abort), so metrics find the event times in the time series.
+2. **Path following with preview** (single-point preview, e.g. MacAdam 1981): the driver aims
+   at the target offset ``preview_time`` ahead, at distance ``D = vx * preview_time``, assuming
+   the car keeps its heading: the path curvature that reaches it is
+   ``kappa_cmd = kappa_road + 2 * (target_d(t + Tp) - e_y - D * sin(e_psi)) / D^2``
+   (closed-loop lateral dynamics ``wn = sqrt(2)/Tp``, ``zeta = 1/sqrt(2)`` for a kinematic car),
+   turned into a wheel angle with the driver's internal steady-state model of the car:
+   ``theta_desired = ratio * (wheelbase + k_us * vx^2) * kappa_cmd``.
+3. **Arm**: stiffness and damping between the desired and the actual wheel angle,
+   ``T_driver = hands * sat(K_arm * (theta_desired - theta) - B_arm * omega, T_max)``, so
+   the torque is what the arm really applies against the wheel's motion (structure of the
+   neuromuscular arm models of Pick & Cole 2006-2008 and Abbink et al. 2011; values below).
+
+**Release**: while intending a lane change, if the assist torque opposes the driver
+(``T_assist * T_driver < 0``) with ``|T_assist| >= release_torque`` for ``release_time``
+seconds, the driver lets go: ``released`` = 1, the hands come off (``T_driver`` -> 0), the lane
+change is abandoned (target back to the ego lane, pending events dropped) and after
+``release_hold`` seconds the hands come back (ramped over ``regrip_time``) following the ego lane.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from harness.road import Road
+from harness.unit import Port, PythonUnit
+
+
+@dataclass(frozen=True)
+class DriverEvent:
+    """One intention event. Exactly one trigger: ``at_time``, ``at_gap`` (bumper gap to
+    ``vehicle`` <= value, m) or ``passed_margin`` (ego rear ahead of ``vehicle``'s front by
+    at least the margin, m)."""
+
+    action: str  # "lane_change" | "return"
+    at_time: float | None = None
+    at_gap: float | None = None
+    passed_margin: float | None = None
+    vehicle: str | None = None
+
+
+@dataclass(frozen=True)
+class DriverParams:
+    """Driver parameters. Sources/justification:
+
+    - ``preview_time`` 1.0 s: human preview/anticipation times of 0.5-1.5 s in path-following
+      models (MacAdam 1981; Sharp, Casanova & Symonds 2000).
+    - ``K_arm`` 25 N·m/rad, ``B_arm`` 1.5 N·m·s/rad: arm stiffness/damping at the wheel of the
+      order identified by Pick & Cole (2006, 2007) for moderately co-contracted arms (stiffness
+      of a few to a few tens of N·m/rad); damping chosen for a damping ratio ~0.5-0.7 with the
+      wheel's inertia.
+    - ``T_max`` 10 N·m: a sustained one-handed/two-handed steering effort well within human
+      capability and above the 5 N·m the paper's driver needed in the low-risk overtaking.
+    - ``lc_duration`` 5 s: typical lane-change durations 4-8 s (e.g. Toledo & Zohar 2007).
+    - release after ``release_time`` 0.4 s of ``release_torque`` 6 N·m opposition: the paper's
+      driver "releases the steering wheel" when the automation resists in the high-risk case.
+    - ``ratio``, ``wheelbase``, ``k_us``: the driver's internal model of the car (nominal values
+      of the project's vehicle; a human learns them).
+    """
+
+    preview_time: float = 1.0
+    K_arm: float = 25.0
+    B_arm: float = 1.5
+    T_max: float = 10.0
+    lc_duration: float = 5.0
+    release_torque: float = 6.0
+    release_time: float = 0.4
+    release_hold: float = 2.0
+    regrip_time: float = 0.5
+    ratio: float = 16.0
+    wheelbase: float = 2.7
+    k_us: float = 0.0
+    ego_length: float = 4.7
+    enabled: bool = True
+    events: tuple[DriverEvent, ...] = field(default_factory=tuple)
+
+
+class DriverUnit(PythonUnit):
+    """The driver on the wheel. Inputs: ``e_y, e_psi, s, vx, theta, omega, T_assist`` and
+    ``<id>_s`` of every vehicle an event names. Outputs: ``T_driver, theta_desired,
+    intention, released, hands, target_d``."""
+
+    feedthrough = True
+
+    def __init__(
+        self,
+        road: Road,
+        params: DriverParams,
+        vehicle_lengths: dict[str, float] | None = None,
+        name: str = "driver",
+        step_size: float | None = None,
+    ) -> None:
+        self.road = road
+        self.p = params
+        self.vehicle_lengths = dict(vehicle_lengths or {})
+        ids: list[str] = []
+        for ev in params.events:
+            if ev.vehicle is not None and ev.vehicle not in ids:
+                if ev.vehicle not in self.vehicle_lengths:
+                    raise ValueError(f"driver event names unknown vehicle {ev.vehicle!r}")
+                ids.append(ev.vehicle)
+        self._ids = ids
+        self.inputs = (
+            Port("e_y", "m"),
+            Port("e_psi", "rad"),
+            Port("s", "m"),
+            Port("vx", "m/s", 20.0),
+            Port("theta", "rad"),
+            Port("omega", "rad/s"),
+            Port("T_assist", "N.m"),
+        ) + tuple(Port(f"{i}_s", "m") for i in ids)
+        self.outputs = (
+            Port("T_driver", "N.m", description="torque the driver's arms apply to the wheel"),
+            Port("theta_desired", "rad", description="wheel angle the driver aims at"),
+            Port("intention", "", description="1 while the driver intends the left lane"),
+            Port("released", "", description="1 from letting go until the grip is back"),
+            Port("hands", "", description="grip factor 0 (off) .. 1 (on)"),
+            Port("target_d", "m", description="driver's target lateral offset now"),
+        )
+        self.step_size = step_size
+        super().__init__(name)
+        self._reset()
+
+    # -- state --------------------------------------------------------------------------------
+    def _reset(self) -> None:
+        self._next_event = 0
+        self._d_from = 0.0
+        self._d_to = 0.0
+        self._t_lc = -math.inf
+        self._intention = 0.0
+        self._released = 0.0
+        self._t_release = -math.inf
+        self._oppose = 0.0
+        self._hands = 1.0 if self.p.enabled else 0.0
+
+    def initialize(self, t0: float) -> None:
+        self._reset()
+        self.update(t0)
+
+    def target_offset(self, t: float) -> float:
+        """Driver's target lateral offset at time ``t`` along the current lane-change path."""
+        tau = (t - self._t_lc) / self.p.lc_duration
+        if tau <= 0.0:
+            return self._d_from
+        if tau >= 1.0:
+            return self._d_to
+        return self._d_from + (self._d_to - self._d_from) * 0.5 * (1.0 - math.cos(math.pi * tau))
+
+    def _start_move(self, t: float, d_to: float) -> None:
+        self._d_from = self.target_offset(t)
+        self._d_to = d_to
+        self._t_lc = t
+
+    # -- outputs --------------------------------------------------------------------------------
+    def update(self, t: float) -> None:
+        u, y, p = self.u, self.y, self.p
+        vx = max(u["vx"], 1.0)
+        tp = p.preview_time
+        dist = vx * tp
+        k_road = self.road.curvature(u["s"] + 0.5 * dist)
+        d_goal = self.target_offset(t + tp)
+        k_cmd = k_road + 2.0 * (d_goal - u["e_y"] - dist * math.sin(u["e_psi"])) / (dist * dist)
+        theta_d = p.ratio * (p.wheelbase + p.k_us * vx * vx) * k_cmd
+        torque = p.K_arm * (theta_d - u["theta"]) - p.B_arm * u["omega"]
+        torque = max(-p.T_max, min(p.T_max, torque))
+        y["T_driver"] = self._hands * torque
+        y["theta_desired"] = theta_d
+        y["intention"] = self._intention
+        y["released"] = 1.0 if (self._released > 0.5 and self._hands < 1.0) else 0.0
+        y["hands"] = self._hands
+        y["target_d"] = self.target_offset(t)
+
+    # -- events, release, grip -------------------------------------------------------------------
+    def _event_fires(self, ev: DriverEvent, t: float) -> bool:
+        if ev.at_time is not None:
+            return t >= ev.at_time
+        assert ev.vehicle is not None
+        u = self.u
+        ds = u[f"{ev.vehicle}_s"] - u["s"]
+        half = 0.5 * (self.p.ego_length + self.vehicle_lengths[ev.vehicle])
+        if ev.at_gap is not None:
+            return 0.0 <= ds - half <= ev.at_gap
+        assert ev.passed_margin is not None
+        return -ds - half >= ev.passed_margin
+
+    def step(self, t: float, h: float) -> None:
+        p, u = self.p, self.u
+        t1 = t + h
+        if not p.enabled:
+            return
+        events = p.events
+        if self._released < 0.5 and self._next_event < len(events):
+            ev = events[self._next_event]
+            if self._event_fires(ev, t1):
+                self._next_event += 1
+                if ev.action == "lane_change":
+                    self._intention = 1.0
+                    self._start_move(t1, self.road.lane_center(1))
+                else:
+                    self._intention = 0.0
+                    self._start_move(t1, self.road.lane_center(0))
+        # release: sustained strong opposition of the automation while intending the lane change
+        if self._intention > 0.5 and self._released < 0.5:
+            td, ta = self.y["T_driver"], u["T_assist"]
+            if ta * td < 0.0 and abs(ta) >= p.release_torque:
+                self._oppose += h
+            else:
+                self._oppose = 0.0
+            if self._oppose >= p.release_time - 1e-9:
+                self._released = 1.0
+                self._t_release = t1
+                self._intention = 0.0
+                self._next_event = len(events)  # the overtaking is abandoned
+                self._start_move(t1, self.road.lane_center(0))
+                self._d_from = self._d_to  # after letting go, aim straight at the ego lane
+        # grip: off while released and holding, then ramp back on
+        if self._released > 0.5:
+            since = t1 - self._t_release
+            if since < p.release_hold:
+                self._hands = 0.0
+            else:
+                self._hands = min(1.0, (since - p.release_hold) / max(p.regrip_time, 1e-9))
+
+
+def driver_event_vehicles(events: Sequence[DriverEvent]) -> list[str]:
+    """Names of the vehicles the events refer to, in first-use order."""
+    out: list[str] = []
+    for ev in events:
+        if ev.vehicle and ev.vehicle not in out:
+            out.append(ev.vehicle)
+    return out

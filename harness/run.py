@@ -1,0 +1,391 @@
+"""``scmil run SCENARIO... --out DIR``: closed-loop runs of scenario files, with results.
+
+The loop (one system per scenario, every connection explicit below)::
+
+    speed.Fx ──► Vehicle ──x,y,psi,vx──► road ──e_y,e_psi,kappa,kappa_preview_k──► SharedController
+                  ▲  │Fyf                  │s,lane_index                               │T_assist
+            delta │  ▼                     ▼                                            ▼
+                Steering ◄──T_driver── driver ◄──theta,omega,T_assist── ... ──► Steering
+    traffic ──<id>_s/x/y/psi/v──► risk ──ttc_left──► SharedController;  risk ──gap_lead──► speed
+
+Per scenario it writes ``DIR/<stem>/timeseries.csv`` (every output of every unit, canonical
+names), ``metrics.json`` (metrics, verdicts, passed; for a scenario with a manual baseline run
+in the same invocation, the baseline's metrics under ``"baseline"``), ``run.json`` (provenance)
+and ``figure4.png``. The exit status is 1 when a requirement fails or a run fails (its partial
+results are kept), 2 for a bad scenario file or command line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import hashlib
+import json
+import math
+import platform
+import re
+import subprocess
+import sys
+import time as _time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from harness.driver import DriverUnit
+from harness.metrics import compute_metrics, json_safe
+from harness.risk import RiskUnit
+from harness.road import RoadUnit
+from harness.scenario import Scenario, ScenarioError, load_scenario
+from harness.speed import SpeedUnit
+from harness.system import ConfigError, System
+from harness.traffic import TrafficUnit
+
+REPO = Path(__file__).resolve().parents[1]
+PLANT_UNITS = {"Vehicle": "vehicle", "Steering": "steering"}
+
+
+@dataclass
+class Built:
+    """A system ready to run plus what provenance needs."""
+
+    system: System
+    fmus: dict[str, Any]
+    parameters: dict[str, dict[str, float]]
+
+
+@dataclass
+class RunResult:
+    scenario: Scenario
+    out_dir: Path | None
+    metrics: dict[str, float]
+    verdicts: list[Any]
+    passed: bool
+    error: str | None = None
+    wall_time: float = 0.0
+    sim_time: float = 0.0
+    series: dict[str, Any] = field(default_factory=dict)
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _fmu_start(md: Any, name: str) -> float:
+    for v in md.modelVariables:
+        if v.name == name:
+            return float(v.start) if v.start is not None else 0.0
+    raise KeyError(name)
+
+
+def _preview_grid(md: Any) -> tuple[int, float]:
+    """Number and spacing (s) of the controller's curvature-preview inputs.
+
+    ``N`` and ``Ts`` are calculated locals (FMI gives them no start value), so the count comes
+    from the ``kappa_preview_k`` inputs and the spacing from their description
+    ("road curvature k*Ts = <t> s ahead"), the one place the FMU states it.
+    """
+    prev = [v for v in md.modelVariables if v.causality == "input"
+            and re.fullmatch(r"kappa_preview_\d+", v.name)]
+    if not prev:
+        return 0, 0.0
+    m = re.search(r"=\s*([0-9.eE+-]+)\s*s ahead", prev[0].description or "")
+    if m is None:
+        raise ConfigError(f"SharedController: cannot read the preview step from the description "
+                          f"of {prev[0].name!r}: {prev[0].description!r}")
+    return len(prev), float(m.group(1))
+
+
+def _plant_parameters(sc: Scenario, fmu_name: str, md: Any, base: Mapping[str, float]
+                      ) -> dict[str, float]:
+    params = dict(base)
+    known = {v.name for v in md.modelVariables if v.causality == "parameter"}
+    for name, ov in sc.plant.get(fmu_name, {}).items():
+        if name not in known:
+            raise ScenarioError(f"{sc.path}: plant.{fmu_name}.{name}: unknown parameter of "
+                                f"{fmu_name}.fmu; it has {', '.join(sorted(known))}")
+        start = params.get(name, _fmu_start(md, name))
+        params[name] = ov.apply(start)
+    return params
+
+
+def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None) -> Built:
+    """Units, connections and rates of the closed loop of ``sc``."""
+    from harness.fmu_unit import FmuUnit
+    from harness.portmap import PORTMAP_DIR
+
+    if fmu_paths is None:
+        from fmus.build import ensure_built
+        fmu_paths = ensure_built()
+    unknown = sorted(set(sc.plant) - set(PLANT_UNITS))
+    if unknown:
+        raise ScenarioError(f"{sc.path}: plant.{unknown[0]}: unknown FMU; plant overrides "
+                            f"exist for {', '.join(PLANT_UNITS)}")
+    rates = sc.rates
+    road = sc.road()
+
+    def fmu(model: str, name: str, params: Mapping[str, float], step: float) -> FmuUnit:
+        pm = PORTMAP_DIR / f"{model}.toml"
+        return FmuUnit(fmu_paths[model], name=name, portmap=pm if pm.is_file() else None,
+                       parameters=params, step_size=step)
+
+    from fmpy import read_model_description
+    mds = {m: read_model_description(str(fmu_paths[m])) for m in
+           ("Vehicle", "Steering", "SharedController")}
+    x0, y0, psi0 = road.to_global(sc.ego.s0, sc.ego.lateral_offset)
+    veh_params = _plant_parameters(sc, "Vehicle", mds["Vehicle"], {
+        "x0": x0, "y0": y0, "psi0": psi0 + sc.ego.heading_error, "vx0": sc.ego.speed})
+    ste_params = _plant_parameters(sc, "Steering", mds["Steering"], {})
+    ctl_md = mds["SharedController"]
+    ctl_params = dict(sc.controller.parameters)
+    ctl_params["controller_enabled"] = 1.0 if sc.controller.enabled else 0.0
+    known = {v.name for v in ctl_md.modelVariables if v.causality == "parameter"}
+    for name in sc.controller.parameters:
+        if name not in known:
+            raise ScenarioError(f"{sc.path}: controller.parameters.{name}: unknown parameter "
+                                f"of SharedController.fmu; it has {', '.join(sorted(known))}")
+    n_prev, ts_prev = _preview_grid(ctl_md)
+    ts_ctrl = float(ctl_md.defaultExperiment.stepSize)
+    if abs(rates["controller"] - ts_ctrl) > 1e-12:
+        raise ScenarioError(f"{sc.path}: rates.controller: {rates['controller']:g} s, but the "
+                            f"SharedController FMU is built for {ts_ctrl:g} s")
+
+    vehicle = fmu("Vehicle", "vehicle", veh_params, rates["plant"])
+    steering = fmu("Steering", "steering", ste_params, rates["plant"])
+    controller = fmu("SharedController", "controller", ctl_params, rates["controller"])
+    road_u = RoadUnit(road, preview_n=n_prev, preview_dt=ts_prev, step_size=rates["road"])
+    traffic = TrafficUnit(road, sc.traffic, s0_ego=sc.ego.s0, step_size=rates["traffic"])
+    risk = RiskUnit(sc.traffic, ego_length=sc.ego.length, ego_width=sc.ego.width,
+                    step_size=rates["risk"])
+    speed = SpeedUnit(sc.ego.target_speed, mass=veh_params.get(
+        "m", _fmu_start(mds["Vehicle"], "m")), kp=sc.ego.kp, ki=sc.ego.ki,
+        follow_lead=sc.ego.follow_lead, t_gap=sc.ego.time_gap, step_size=rates["speed"])
+    driver = DriverUnit(road, sc.driver, {v.id: v.length for v in sc.traffic},
+                        step_size=rates["driver"])
+
+    units = [vehicle, steering, controller, road_u, traffic, risk, speed, driver]
+    con: list[tuple[str, str]] = [
+        ("steering.delta", "vehicle.delta"), ("speed.Fx", "vehicle.Fx"),
+        ("vehicle.Fyf", "steering.Fyf"), ("driver.T_driver", "steering.T_driver"),
+        ("controller.T_assist", "steering.T_assist"),
+    ]
+    con += [(f"vehicle.{p}", f"road.{p}") for p in ("x", "y", "psi", "vx")]
+    con += [(f"road.{p}", f"controller.{p}") for p in ("e_y", "e_psi", "kappa")]
+    con += [(f"road.kappa_preview_{k}", f"controller.kappa_preview_{k}")
+            for k in range(1, n_prev + 1)]
+    con += [(f"vehicle.{p}", f"controller.{p}") for p in ("vx", "vy", "r")]
+    con += [(f"steering.{p}", f"controller.{p}") for p in ("theta", "omega")]
+    con += [("driver.T_driver", "controller.T_driver"), ("risk.ttc_left", "controller.ttc_left")]
+    con += [(f"road.{p}", f"driver.{p}") for p in ("e_y", "e_psi", "s")]
+    con += [("vehicle.vx", "driver.vx"), ("steering.theta", "driver.theta"),
+            ("steering.omega", "driver.omega"), ("controller.T_assist", "driver.T_assist")]
+    con += [(f"traffic.{p.name}", f"driver.{p.name}") for p in driver.inputs
+            if p.name.endswith("_s") and p.name != "s"]
+    con += [(f"vehicle.{p}", f"risk.{p}") for p in ("x", "y", "psi", "vx")]
+    con += [("road.s", "risk.s")]
+    con += [(f"traffic.{p.name}", f"risk.{p.name}") for p in risk.inputs
+            if p.name not in ("x", "y", "psi", "vx", "s")]
+    con += [("vehicle.vx", "speed.vx"), ("risk.gap_lead", "speed.gap_lead"),
+            ("risk.v_lead", "speed.v_lead"), ("road.lane_index", "speed.lane_index")]
+    system = System(units, con, base_step=sc.base_step,
+                    steps={u.name: u.step_size for u in units})
+    fmus_info = {}
+    for model, unit in (("Vehicle", vehicle), ("Steering", steering),
+                        ("SharedController", controller)):
+        p = Path(fmu_paths[model])
+        fmus_info[model] = {"path": str(p), "sha256": _sha256(p), "guid": unit.guid}
+    params = {"Vehicle": veh_params, "Steering": ste_params, "SharedController": ctl_params}
+    return Built(system, fmus_info, params)
+
+
+def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
+                      progress: Callable[[float, float], None] | None = None
+                      ) -> tuple[dict[str, Any], Built, str | None, float]:
+    """Run ``sc``; returns (time series dict, built system, error text or None, wall time)."""
+    from harness.master import Master, SimulationError
+    from harness.recorder import Recorder
+
+    built = build_system(sc, fmu_paths)
+    rec = Recorder(interval=sc.record_step)
+    master = Master(built.system, recorder=rec, progress=progress, progress_every=1000)
+    error = None
+    t0 = _time.perf_counter()
+    try:
+        master.run(sc.duration)
+    except SimulationError as e:
+        error = str(e)
+        rec = e.recorder if e.recorder is not None else rec
+    wall = _time.perf_counter() - t0
+    series = {k: v.copy() for k, v in rec.as_dict().items()}
+    return series, built, error, wall
+
+
+def judge(sc: Scenario, series: Mapping[str, Any]) -> tuple[dict[str, float], list[Any], bool]:
+    """Metrics of a run and the verdicts of its requirements."""
+    from reports.requirements import evaluate
+
+    if len(series.get("time", ())) < 2:
+        metrics: dict[str, float] = {}
+    else:
+        metrics = compute_metrics(series, lane_width=sc.lane_width, window=sc.metrics_window,
+                                  settle_time=sc.settle_time)
+    # a metric that never happened is inf ("never reached"); judge it as not met (NaN) so the
+    # verdict fails with a reason, while metrics.json keeps the run's own value (null)
+    judged = {k: (v if math.isfinite(v) else math.nan) for k, v in metrics.items()}
+    verdicts = evaluate(list(sc.requirements), judged)
+    return metrics, verdicts, all(v.passed for v in verdicts)
+
+
+def _git() -> dict[str, Any]:
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True,
+                                text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=REPO, capture_output=True, text=True, timeout=10).stdout
+        return {"commit": commit or None, "dirty": bool(dirty.strip())}
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+
+
+def _versions() -> dict[str, str | None]:
+    out: dict[str, str | None] = {}
+    for pkg in ("scmil", "fmpy", "casadi", "numpy", "scipy", "matplotlib"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def write_results(sc: Scenario, out: Path, series: Mapping[str, Any], built: Built,
+                  metrics: Mapping[str, float], verdicts: Sequence[Any], passed: bool,
+                  error: str | None, wall: float, figure: bool = True) -> None:
+    from reports.timeseries import write_timeseries
+
+    out.mkdir(parents=True, exist_ok=True)
+    if len(series.get("time", ())) >= 1:
+        write_timeseries(out / "timeseries.csv", series, digits=10)
+    doc = {"scenario": sc.stem, "name": sc.name, "metrics": json_safe(metrics),
+           "verdicts": [v.to_dict() for v in verdicts], "passed": passed, "error": error}
+    (out / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    run = {
+        "scenario": {"path": str(sc.path.resolve()), "sha256": _sha256(sc.path),
+                     "name": sc.name, "duration": sc.duration, "base_step": sc.base_step,
+                     "rates": dict(sc.rates), "record_step": sc.record_step},
+        "fmus": built.fmus,
+        "parameters": built.parameters,
+        "driver": {k: v for k, v in vars(sc.driver).items() if k != "events"},
+        "versions": _versions(),
+        "platform": {"system": platform.platform(), "python": sys.version.split()[0],
+                     "machine": platform.machine()},
+        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "git": _git(),
+        "wall_time_s": wall,
+        "completed": error is None,
+        "error": error,
+    }
+    (out / "run.json").write_text(json.dumps(run, indent=2) + "\n", encoding="utf-8")
+    if figure and len(series.get("time", ())) >= 2:
+        try:
+            from reports.figures import plot_figure4
+        except ImportError:  # reports not installed: the figure is optional
+            return
+        plot_figure4(out / "timeseries.csv", out / "figure4.png", title=sc.name,
+                     lane_width=sc.lane_width)
+
+
+def run_scenario(sc: Scenario, out_root: Path | None, fmu_paths: Mapping[str, Path] | None = None,
+                 progress: bool = False, figure: bool = True) -> RunResult:
+    """Simulate, judge and (when ``out_root`` is given) write the results of one scenario."""
+    bar = None
+    cb = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=round(sc.duration, 3), desc=sc.stem, unit="s sim",
+                   bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s "
+                              "[{elapsed}<{remaining}]")
+
+        def cb(t: float, t_end: float) -> None:
+            bar.n = round(t, 3)
+            bar.refresh()
+    try:
+        series, built, error, wall = simulate_scenario(sc, fmu_paths, cb)
+    finally:
+        if bar is not None:
+            bar.n = bar.total if bar.n else bar.n
+            bar.close()
+    metrics, verdicts, passed = judge(sc, series)
+    passed = passed and error is None
+    out = None
+    if out_root is not None:
+        out = Path(out_root) / sc.stem
+        write_results(sc, out, series, built, metrics, verdicts, passed, error, wall, figure)
+    return RunResult(sc, out, metrics, verdicts, passed, error, wall, sc.duration, series)
+
+
+def add_baselines(results: Sequence[RunResult]) -> None:
+    """Put each manual baseline's metrics next to its scenario's (``"baseline"`` key)."""
+    by_stem = {r.scenario.stem: r for r in results}
+    for r in results:
+        target = r.scenario.baseline_for
+        if target is None or target not in by_stem or by_stem[target].out_dir is None:
+            continue
+        path = by_stem[target].out_dir / "metrics.json"
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        doc["baseline"] = {"scenario": r.scenario.stem, "metrics": json_safe(r.metrics)}
+        path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+
+
+def _fmt(v: float | None) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "—"
+    return f"{v:.4g}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="scmil run", description=__doc__.split("\n")[0])
+    ap.add_argument("scenarios", nargs="+", metavar="SCENARIO",
+                    help="scenario files (or names of bundled ones, e.g. overtake_high_risk)")
+    ap.add_argument("--out", type=Path, default=Path("results"), help="results folder")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ap.add_argument("--no-figure", action="store_true", help="skip figure4.png")
+    args = ap.parse_args(argv)
+    try:
+        scenarios = [load_scenario(p) for p in args.scenarios]
+    except (ScenarioError, ConfigError) as e:
+        print(f"scmil run: {e}", file=sys.stderr)
+        return 2
+    from fmus.build import ensure_built
+    fmu_paths = ensure_built()
+    results = []
+    status = 0
+    for sc in scenarios:
+        try:
+            r = run_scenario(sc, args.out, fmu_paths, progress=not args.no_progress,
+                             figure=not args.no_figure)
+        except (ScenarioError, ConfigError) as e:
+            print(f"scmil run: {e}", file=sys.stderr)
+            return 2
+        results.append(r)
+        mark = "PASS" if r.passed else "FAIL"
+        print(f"{mark} {sc.stem}: {len(r.verdicts)} requirement(s), "
+              f"{sc.duration:g} s simulated in {r.wall_time:.2f} s -> {r.out_dir}")
+        if r.error:
+            print(f"  run failed: {r.error}")
+        for v in r.verdicts:
+            flag = "ok  " if v.passed else "FAIL"
+            print(f"  {flag} {v.id:<18} {v.metric:<26} {_fmt(v.measured):>10}  "
+                  f"(required {v.limit_text()})")
+        if not r.passed:
+            status = 1
+    add_baselines(results)
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,540 @@
+"""Scenario files (TOML): loading and validation into dataclasses.
+
+Every problem is a :class:`ScenarioError` naming the file, the key (dotted path, e.g.
+``traffic[2].speed``) and what is wrong: unknown key (with a close-name suggestion), wrong
+type, out of range, missing, unknown requirement ID. The format is documented in
+``docs/architecture.md`` ("Scenarios") and by the files in ``harness/scenarios/``.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from harness.driver import DriverEvent, DriverParams
+from harness.road import Road, Segment
+from harness.traffic import TrafficVehicle
+
+SCENARIO_DIR = Path(__file__).with_name("scenarios")
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot run; the message names the file, the key and the problem."""
+
+
+@dataclass(frozen=True)
+class EgoSpec:
+    s0: float = 0.0
+    lateral_offset: float = 0.0
+    heading_error: float = 0.0
+    speed: float = 20.0
+    target_speed: tuple[tuple[float, float], ...] = ((0.0, 20.0),)
+    kp: float = 0.8
+    ki: float = 0.1
+    follow_lead: bool = False
+    time_gap: float = 1.2
+    length: float = 4.7
+    width: float = 1.85
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    enabled: bool = True
+    parameters: Mapping[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class PlantOverride:
+    """``value`` replaces the FMU's start value; ``scale`` multiplies it (exactly one is set)."""
+
+    value: float | None = None
+    scale: float | None = None
+
+    def apply(self, start: float) -> float:
+        return float(self.value) if self.value is not None else start * float(self.scale)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    path: Path
+    name: str
+    description: str
+    duration: float
+    base_step: float
+    requirements: tuple[str, ...]
+    lanes: int
+    lane_width: float
+    segments: tuple[Segment, ...]
+    ego: EgoSpec
+    traffic: tuple[TrafficVehicle, ...]
+    driver: DriverParams
+    controller: ControllerSpec
+    plant: Mapping[str, Mapping[str, PlantOverride]]
+    rates: Mapping[str, float]
+    metrics_window: str = "all"
+    settle_time: float = 0.0
+    baseline_for: str | None = None
+    record_step: float = 0.01
+
+    @property
+    def stem(self) -> str:
+        return self.path.stem
+
+    def road(self) -> Road:
+        return Road(self.segments, self.lane_width, self.lanes)
+
+    def with_plant_scales(self, scales: Mapping[str, Mapping[str, float]]) -> Scenario:
+        """A copy with extra plant multipliers (robustness grids): ``{"Vehicle": {"m": 1.1}}``;
+        a scale composes with a scale already in the file and multiplies a fixed value."""
+        plant = {k: dict(v) for k, v in self.plant.items()}
+        for fmu, params in scales.items():
+            table = plant.setdefault(fmu, {})
+            for name, factor in params.items():
+                old = table.get(name)
+                if old is None:
+                    table[name] = PlantOverride(scale=float(factor))
+                elif old.value is not None:
+                    table[name] = PlantOverride(value=old.value * float(factor))
+                else:
+                    table[name] = PlantOverride(scale=float(old.scale) * float(factor))
+        return replace(self, plant=plant)
+
+
+#: communication steps a scenario may set ([rates] table), s, and their defaults
+DEFAULT_RATES = {
+    "controller": 0.01,
+    "driver": 0.002,
+    "road": 0.01,
+    "traffic": 0.01,
+    "risk": 0.01,
+    "speed": 0.01,
+    "plant": 0.001,
+}
+METRIC_WINDOWS = ("all", "return")
+
+
+# -- validation helpers -------------------------------------------------------------------------
+class _Ctx:
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def err(self, key: str, msg: str) -> ScenarioError:
+        return ScenarioError(f"{self.path}: {key}: {msg}")
+
+    def table(
+        self, data: Any, key: str, allowed: set[str], required: set[str] = frozenset()
+    ) -> dict[str, Any]:
+        if not isinstance(data, dict):
+            raise self.err(key, f"expected a table, got {type(data).__name__}")
+        for k in data:
+            if k not in allowed:
+                close = difflib.get_close_matches(k, sorted(allowed), n=1, cutoff=0.6)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                raise self.err(
+                    f"{key}.{k}" if key else k,
+                    f"unknown key{hint}; allowed: {', '.join(sorted(allowed))}",
+                )
+        for k in sorted(required):
+            if k not in data:
+                raise self.err(f"{key}.{k}" if key else k, "missing (required)")
+        return data
+
+    def number(
+        self,
+        data: Mapping[str, Any],
+        key: str,
+        where: str,
+        default: float | None = None,
+        lo: float | None = None,
+        hi: float | None = None,
+        lo_open: bool = False,
+    ) -> float:
+        full = f"{where}.{key}" if where else key
+        if key not in data:
+            if default is None:
+                raise self.err(full, "missing (required)")
+            return default
+        v = data[key]
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise self.err(full, f"expected a number, got {type(v).__name__} {v!r}")
+        v = float(v)
+        if not math.isfinite(v):
+            raise self.err(full, f"must be finite, got {v}")
+        if lo is not None and (v <= lo if lo_open else v < lo):
+            raise self.err(full, f"out of range: {v:g} must be {'>' if lo_open else '>='} {lo:g}")
+        if hi is not None and v > hi:
+            raise self.err(full, f"out of range: {v:g} must be <= {hi:g}")
+        return v
+
+    def boolean(self, data: Mapping[str, Any], key: str, where: str, default: bool) -> bool:
+        if key not in data:
+            return default
+        v = data[key]
+        if not isinstance(v, bool):
+            raise self.err(f"{where}.{key}", f"expected true or false, got {v!r}")
+        return v
+
+    def string(
+        self,
+        data: Mapping[str, Any],
+        key: str,
+        where: str,
+        default: str | None = None,
+        choices: tuple[str, ...] | None = None,
+    ) -> str:
+        full = f"{where}.{key}" if where else key
+        if key not in data:
+            if default is None:
+                raise self.err(full, "missing (required)")
+            return default
+        v = data[key]
+        if not isinstance(v, str):
+            raise self.err(full, f"expected a string, got {type(v).__name__} {v!r}")
+        if choices is not None and v not in choices:
+            raise self.err(full, f"{v!r} is not one of {', '.join(map(repr, choices))}")
+        return v
+
+    def profile(self, v: Any, key: str, lo: float = 0.0) -> tuple[tuple[float, float], ...]:
+        """A number (constant) or a list of [time, value] pairs with increasing times."""
+        if isinstance(v, int | float) and not isinstance(v, bool):
+            if not math.isfinite(v) or v < lo:
+                raise self.err(key, f"out of range: {v} must be >= {lo:g}")
+            return ((0.0, float(v)),)
+        if not isinstance(v, list) or not v:
+            raise self.err(key, "expected a number or a list of [time, value] pairs")
+        out = []
+        for i, pair in enumerate(v):
+            if (
+                not isinstance(pair, list)
+                or len(pair) != 2
+                or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in pair)
+            ):
+                raise self.err(f"{key}[{i}]", f"expected [time, value], got {pair!r}")
+            t, val = float(pair[0]), float(pair[1])
+            if val < lo or not (math.isfinite(t) and math.isfinite(val)):
+                raise self.err(f"{key}[{i}]", f"out of range: value {val} must be >= {lo:g}")
+            if out and t <= out[-1][0]:
+                raise self.err(f"{key}[{i}]", "times must increase")
+            out.append((t, val))
+        return tuple(out)
+
+
+# -- sections -----------------------------------------------------------------------------------
+_TOP = {"scenario", "road", "ego", "traffic", "driver", "controller", "plant", "rates", "metrics"}
+
+
+def _segments(c: _Ctx, road: dict[str, Any]) -> tuple[Segment, ...]:
+    segs = road.get("segment")
+    if segs is None:
+        raise c.err("road.segment", "missing (required): at least one [[road.segment]]")
+    if not isinstance(segs, list) or not segs:
+        raise c.err("road.segment", "expected a non-empty array of tables [[road.segment]]")
+    out = []
+    for i, seg in enumerate(segs):
+        w = f"road.segment[{i + 1}]"
+        c.table(
+            seg,
+            w,
+            {"length", "curvature", "curvature_start", "curvature_end", "radius"},
+            {"length"},
+        )
+        length = c.number(seg, "length", w, lo=0.0, lo_open=True)
+        given = [k for k in ("curvature", "curvature_start", "radius") if k in seg]
+        if len(given) > 1:
+            raise c.err(w, f"give only one of {', '.join(given)}")
+        if "radius" in seg:
+            r = c.number(seg, "radius", w)
+            if r == 0.0:
+                raise c.err(f"{w}.radius", "must be non-zero (signed: positive turns left)")
+            k0 = 1.0 / r
+        else:
+            k0 = c.number(
+                seg,
+                "curvature_start" if "curvature_start" in seg else "curvature",
+                w,
+                default=0.0,
+                lo=-0.2,
+                hi=0.2,
+            )
+        if "curvature_end" in seg:
+            if "curvature" in seg or "radius" in seg:
+                raise c.err(f"{w}.curvature_end", "a clothoid uses curvature_start/curvature_end")
+            k1: float | None = c.number(seg, "curvature_end", w, lo=-0.2, hi=0.2)
+        else:
+            k1 = None
+        out.append(Segment(length, k0, k1))
+    return tuple(out)
+
+
+def _ego(c: _Ctx, d: dict[str, Any]) -> EgoSpec:
+    c.table(
+        d,
+        "ego",
+        {"s0", "lateral_offset", "heading_error", "speed", "speed_keeping", "length", "width"},
+        {"speed"},
+    )
+    speed = c.number(d, "speed", "ego", lo=1.0, hi=60.0)
+    sk = c.table(
+        d.get("speed_keeping", {}),
+        "ego.speed_keeping",
+        {"target", "kp", "ki", "follow_lead", "time_gap"},
+    )
+    target = (
+        c.profile(sk["target"], "ego.speed_keeping.target") if "target" in sk else ((0.0, speed),)
+    )
+    return EgoSpec(
+        s0=c.number(d, "s0", "ego", 0.0, lo=0.0),
+        lateral_offset=c.number(d, "lateral_offset", "ego", 0.0, lo=-3.0, hi=8.0),
+        heading_error=c.number(d, "heading_error", "ego", 0.0, lo=-0.5, hi=0.5),
+        speed=speed,
+        target_speed=target,
+        kp=c.number(sk, "kp", "ego.speed_keeping", 0.8, lo=0.0),
+        ki=c.number(sk, "ki", "ego.speed_keeping", 0.1, lo=0.0),
+        follow_lead=c.boolean(sk, "follow_lead", "ego.speed_keeping", False),
+        time_gap=c.number(sk, "time_gap", "ego.speed_keeping", 1.2, lo=0.0),
+        length=c.number(d, "length", "ego", 4.7, lo=1.0, hi=20.0),
+        width=c.number(d, "width", "ego", 1.85, lo=0.5, hi=3.0),
+    )
+
+
+def _traffic(c: _Ctx, items: Any, lanes: int) -> tuple[TrafficVehicle, ...]:
+    if not isinstance(items, list):
+        raise c.err("traffic", "expected an array of tables [[traffic]]")
+    out: list[TrafficVehicle] = []
+    for i, v in enumerate(items):
+        w = f"traffic[{i + 1}]"
+        c.table(
+            v, w, {"id", "lane", "gap", "speed", "length", "width"}, {"id", "lane", "gap", "speed"}
+        )
+        vid = c.string(v, "id", w)
+        if not vid.isidentifier():
+            raise c.err(f"{w}.id", f"{vid!r} must be an identifier (letters, digits, _)")
+        if vid in {o.id for o in out}:
+            raise c.err(f"{w}.id", f"duplicate vehicle id {vid!r}")
+        lane = v["lane"]
+        if isinstance(lane, bool) or not isinstance(lane, int):
+            raise c.err(f"{w}.lane", f"expected an integer lane index, got {lane!r}")
+        if not 0 <= lane < lanes:
+            raise c.err(f"{w}.lane", f"out of range: {lane} (road has lanes 0..{lanes - 1})")
+        out.append(
+            TrafficVehicle(
+                id=vid,
+                lane=lane,
+                gap=c.number(v, "gap", w, lo=-1000.0, hi=1000.0),
+                speed_profile=c.profile(v["speed"], f"{w}.speed"),
+                length=c.number(v, "length", w, 4.7, lo=1.0, hi=20.0),
+                width=c.number(v, "width", w, 1.85, lo=0.5, hi=3.0),
+            )
+        )
+    return tuple(out)
+
+
+_DRIVER_NUM = {  # key: (lo, hi)
+    "preview_time": (0.2, 3.0),
+    "K_arm": (0.0, 500.0),
+    "B_arm": (0.0, 50.0),
+    "T_max": (0.0, 30.0),
+    "lc_duration": (0.5, 20.0),
+    "release_torque": (0.0, 30.0),
+    "release_time": (0.0, 10.0),
+    "release_hold": (0.0, 1e6),
+    "regrip_time": (0.0, 10.0),
+    "ratio": (1.0, 40.0),
+    "wheelbase": (1.0, 6.0),
+    "k_us": (-0.05, 0.05),
+}
+
+
+def _driver(c: _Ctx, d: dict[str, Any], vehicles: set[str], ego_length: float) -> DriverParams:
+    c.table(d, "driver", set(_DRIVER_NUM) | {"enabled", "event"})
+    defaults = DriverParams()
+    kw: dict[str, Any] = {
+        k: c.number(d, k, "driver", getattr(defaults, k), lo=lo, hi=hi)
+        for k, (lo, hi) in _DRIVER_NUM.items()
+    }
+    kw["enabled"] = c.boolean(d, "enabled", "driver", True)
+    events = []
+    raw = d.get("event", [])
+    if not isinstance(raw, list):
+        raise c.err("driver.event", "expected an array of tables [[driver.event]]")
+    for i, ev in enumerate(raw):
+        w = f"driver.event[{i + 1}]"
+        c.table(ev, w, {"action", "at_time", "at_gap", "passed_margin", "vehicle"}, {"action"})
+        action = c.string(ev, "action", w, choices=("lane_change", "return"))
+        triggers = [k for k in ("at_time", "at_gap", "passed_margin") if k in ev]
+        if len(triggers) != 1:
+            raise c.err(
+                w,
+                "needs exactly one trigger: at_time, at_gap or passed_margin"
+                f" (got {', '.join(triggers) or 'none'})",
+            )
+        vehicle = None
+        if triggers[0] != "at_time":
+            vehicle = c.string(ev, "vehicle", w)
+            if vehicle not in vehicles:
+                raise c.err(
+                    f"{w}.vehicle",
+                    f"unknown vehicle {vehicle!r}; traffic has "
+                    f"{', '.join(sorted(vehicles)) or 'no vehicles'}",
+                )
+        elif "vehicle" in ev:
+            raise c.err(f"{w}.vehicle", "only used with at_gap or passed_margin")
+        if triggers[0] == "passed_margin" and action != "return":
+            raise c.err(f"{w}.passed_margin", "only a 'return' can wait for a vehicle passed")
+        events.append(
+            DriverEvent(
+                action=action,
+                at_time=c.number(ev, "at_time", w, lo=0.0) if "at_time" in ev else None,
+                at_gap=c.number(ev, "at_gap", w, lo=0.0) if "at_gap" in ev else None,
+                passed_margin=(
+                    c.number(ev, "passed_margin", w, lo=-50.0, hi=200.0)
+                    if "passed_margin" in ev
+                    else None
+                ),
+                vehicle=vehicle,
+            )
+        )
+    kw["events"] = tuple(events)
+    kw["ego_length"] = ego_length
+    return DriverParams(**kw)
+
+
+def _params(c: _Ctx, d: Any, where: str, allow_scale: bool) -> dict[str, Any]:
+    if not isinstance(d, dict):
+        raise c.err(where, "expected a table of name = value")
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and allow_scale:
+            c.table(v, f"{where}.{k}", {"scale", "value"})
+            if len(v) != 1:
+                raise c.err(f"{where}.{k}", "give exactly one of scale or value")
+            if "scale" in v:
+                out[k] = PlantOverride(
+                    scale=c.number(v, "scale", f"{where}.{k}", lo=0.0, lo_open=True)
+                )
+            else:
+                out[k] = PlantOverride(value=c.number(v, "value", f"{where}.{k}"))
+        elif isinstance(v, bool) or not isinstance(v, int | float):
+            raise c.err(f"{where}.{k}", f"expected a number, got {v!r}")
+        elif not math.isfinite(v):
+            raise c.err(f"{where}.{k}", "must be finite")
+        else:
+            out[k] = PlantOverride(value=float(v)) if allow_scale else float(v)
+    return out
+
+
+def load_scenario(path: str | Path, catalogue: Mapping[str, Any] | None = None) -> Scenario:
+    """Read and validate a scenario file. ``catalogue``: requirement IDs known (default: the
+    project's ``reports/requirements.toml``)."""
+    path = Path(path)
+    if not path.is_file() and not path.suffix and (SCENARIO_DIR / f"{path}.toml").is_file():
+        path = SCENARIO_DIR / f"{path}.toml"  # a bare name means a bundled scenario
+    c = _Ctx(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: scenario file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    c.table(data, "", _TOP, {"scenario", "road", "ego"})
+
+    sc = c.table(
+        data["scenario"],
+        "scenario",
+        {
+            "name",
+            "description",
+            "duration",
+            "base_step",
+            "requirements",
+            "baseline_for",
+            "record_step",
+        },
+        {"duration"},
+    )
+    duration = c.number(sc, "duration", "scenario", lo=0.0, lo_open=True, hi=3600.0)
+    base_step = c.number(sc, "base_step", "scenario", 0.001, lo=1e-5, hi=0.1)
+    reqs = sc.get("requirements", [])
+    if not isinstance(reqs, list) or not all(isinstance(r, str) for r in reqs):
+        raise c.err("scenario.requirements", "expected a list of requirement IDs (strings)")
+    if reqs:
+        if catalogue is None:
+            from reports.requirements import load_catalogue
+
+            catalogue = load_catalogue()
+        unknown = [r for r in reqs if r not in catalogue]
+        if unknown:
+            raise c.err(
+                "scenario.requirements",
+                f"unknown requirement ID(s) {', '.join(map(repr, unknown))} (not in the catalogue)",
+            )
+
+    road = c.table(data["road"], "road", {"lanes", "lane_width", "segment"})
+    lanes = road.get("lanes", 2)
+    if isinstance(lanes, bool) or not isinstance(lanes, int) or not 1 <= lanes <= 6:
+        raise c.err("road.lanes", f"expected an integer 1..6, got {lanes!r}")
+    lane_width = c.number(road, "lane_width", "road", 3.5, lo=2.0, hi=6.0)
+    segments = _segments(c, road)
+
+    ego = _ego(c, data["ego"])
+    traffic = _traffic(c, data.get("traffic", []), lanes)
+    driver = _driver(c, data.get("driver", {}), {v.id for v in traffic}, ego.length)
+
+    ctl = c.table(data.get("controller", {}), "controller", {"enabled", "parameters"})
+    controller = ControllerSpec(
+        enabled=c.boolean(ctl, "enabled", "controller", True),
+        parameters=_params(c, ctl.get("parameters", {}), "controller.parameters", False),
+    )
+
+    plant_raw = data.get("plant", {})
+    if not isinstance(plant_raw, dict):
+        raise c.err("plant", "expected tables [plant.<FMU>]")
+    plant = {fmu: _params(c, v, f"plant.{fmu}", True) for fmu, v in plant_raw.items()}
+
+    rates_raw = c.table(data.get("rates", {}), "rates", set(DEFAULT_RATES))
+    rates = {
+        k: c.number(rates_raw, k, "rates", dv, lo=base_step * (1 - 1e-9), hi=1.0)
+        for k, dv in DEFAULT_RATES.items()
+    }
+    for k, v in rates.items():
+        n = v / base_step
+        if abs(n - round(n)) > 1e-6 * n:
+            raise c.err(
+                f"rates.{k}", f"{v:g} s is not an integer multiple of the base step {base_step:g} s"
+            )
+
+    met = c.table(data.get("metrics", {}), "metrics", {"window", "settle_time"})
+    window = c.string(met, "window", "metrics", "all", METRIC_WINDOWS)
+    settle = c.number(met, "settle_time", "metrics", 0.0, lo=0.0, hi=duration)
+    if window == "return" and not any(e.action == "return" for e in driver.events):
+        raise c.err("metrics.window", "'return' needs a driver event with action = 'return'")
+    baseline_for = sc.get("baseline_for")
+    if baseline_for is not None and not isinstance(baseline_for, str):
+        raise c.err("scenario.baseline_for", "expected a scenario name (file stem)")
+
+    return Scenario(
+        path=path,
+        name=c.string(sc, "name", "scenario", path.stem),
+        description=c.string(sc, "description", "scenario", ""),
+        duration=duration,
+        base_step=base_step,
+        requirements=tuple(reqs),
+        lanes=lanes,
+        lane_width=lane_width,
+        segments=segments,
+        ego=ego,
+        traffic=traffic,
+        driver=driver,
+        controller=controller,
+        plant=plant,
+        rates=rates,
+        metrics_window=window,
+        settle_time=settle,
+        baseline_for=baseline_for,
+        record_step=c.number(sc, "record_step", "scenario", 0.01, lo=base_step, hi=1.0),
+    )
