@@ -297,7 +297,7 @@ class Master:
         started: list[Unit] = []
         current, phase, n = "", "initialize", 0
         t = t0
-        failed = False
+        failed = True  # until the loop completes: also covers KeyboardInterrupt
         try:
             for name in self.order:
                 current = name
@@ -352,12 +352,11 @@ class Master:
                 if prog is not None and n % prog_every == 0:
                     prog(t0 + n * h, t_end)
             rec.complete = True
+            failed = False
         except SimulationError as e:
-            failed = True
             e.recorder = rec
             raise
         except Exception as e:
-            failed = True
             raise SimulationError(
                 f"unit {current!r} failed at t = {t:.6g} s ({phase}): {type(e).__name__}: {e}",
                 unit=current,

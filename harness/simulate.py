@@ -17,6 +17,7 @@ import logging
 import sys
 import time
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 
 from harness.fmu_unit import FmuArchiveError, FmuError, FmuUnit
@@ -78,6 +79,9 @@ def open_loop_system(
                     f"steering {[i.name for i in ste.inputs if i.name != 'Fyf']})"
                 )
             conns.append((f"{profile.name}.{p.name}", f"{targets[0]}.{p.name}"))
+        # a CSV carries no units: its values are in the unit of the input they drive
+        unit_of = {i.name: i.unit for u in (veh, ste) for i in u.inputs}
+        profile.outputs = tuple(replace(p, unit=unit_of[p.name]) for p in profile.outputs)
     return System(units, conns, base_step=base_step, steps=steps)
 
 
@@ -157,7 +161,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.vehicle is None or args.steering is None:
             from fmus.build import ensure_built
 
-            built = ensure_built(["Vehicle", "Steering"])
+            try:
+                built = ensure_built(["Vehicle", "Steering"])
+            except Exception as e:  # build errors carry the compiler's message
+                raise ConfigError(f"cannot build the project's FMUs: {e}") from e
         vehicle = args.vehicle or built["Vehicle"]
         steering = args.steering or built["Steering"]
         system = open_loop_system(
