@@ -47,27 +47,43 @@ class LogRecord:
     message: str
 
 
+def _dispatch(env, instance, status, category, message) -> None:  # noqa: ANN001 (ctypes)
+    sink = _SINKS.get(env or 0)
+    if sink is not None:
+        sink.append(
+            LogRecord(
+                (instance or b"").decode(),
+                status,
+                (category or b"").decode(),
+                (message or b"").decode(),
+            )
+        )
+
+
+# FMPy's logger proxy (which formats the printf-style varargs) keeps ONE Python logger per
+# process: the last one registered wins. So every capture uses the same logger function and is
+# told apart by its componentEnvironment, which the FMU hands back with every message.
+_SINKS: dict[int, list[LogRecord]] = {}
+_LOGGER = fmi2CallbackLoggerTYPE(_dispatch)
+_ALLOC = fmi2CallbackAllocateMemoryTYPE(calloc)
+_FREE = fmi2CallbackFreeMemoryTYPE(free)
+
+
 class CapturingCallbacks:
-    """fmi2CallbackFunctions whose logger appends to ``records`` (FMPy's proxy formats varargs)."""
+    """fmi2CallbackFunctions whose logger appends this instance's messages to ``records``."""
+
+    _next_id = 1
 
     def __init__(self) -> None:
         self.records: list[LogRecord] = []
-
-        def log(env, instance, status, category, message) -> None:  # noqa: ANN001 (ctypes)
-            self.records.append(
-                LogRecord(
-                    (instance or b"").decode(),
-                    status,
-                    (category or b"").decode(),
-                    (message or b"").decode(),
-                )
-            )
-
-        self._logger = fmi2CallbackLoggerTYPE(log)  # keep a reference: called from C
+        self.env_id = CapturingCallbacks._next_id
+        CapturingCallbacks._next_id += 1
+        _SINKS[self.env_id] = self.records
         self.struct = fmi2CallbackFunctions()
-        self.struct.logger = self._logger
-        self.struct.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self.struct.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self.struct.logger = _LOGGER
+        self.struct.allocateMemory = _ALLOC
+        self.struct.freeMemory = _FREE
+        self.struct.componentEnvironment = self.env_id
         addLoggerProxy(byref(self.struct))
 
     def messages(self, min_status: int = 0) -> list[str]:

@@ -360,3 +360,12 @@ def test_scmil_build_command(tmp_path, capsys):
     assert "sha256" in capsys.readouterr().out
     assert build_main(["--out", str(tmp_path), "--only", "Nope"]) == 1
     assert "unknown FMU name(s) ['Nope']" in capsys.readouterr().err
+
+
+def test_each_instance_logs_to_its_own_environment(plant_fmus, open_fmu):
+    a = open_fmu(plant_fmus["Vehicle"], name="a", vx0=20.0)
+    b = open_fmu(plant_fmus["Vehicle"], name="b", vx0=20.0)
+    with pytest.raises(FMICallException):
+        a.set(delta=math.nan)
+    assert [r.instance for r in a.callbacks.records] == ["a"]
+    assert b.callbacks.records == []
