@@ -66,9 +66,10 @@ def test_matches_scipy_solution_of_the_documented_equations(plant_fmus, open_fmu
     """Piecewise-constant steer and force, into the nonlinear tyre range, 4 s at 20 m/s.
 
     The FMU integrates with RK4 at 0.5 ms; the fastest mode (lateral/yaw, tau ~ m*vx/(Cf+Cr) ~
-    0.1 s) gives a global RK4 error of order (h/tau)^4 ~ 1e-9 relative; solve_ivp runs DOP853 at
-    rtol 1e-11. A 1e-6 relative tolerance (of each signal's range) is 1000x above the expected
-    error and far below any modelling difference (a wrong sign or factor shows up as >1e-2).
+    0.1 s) gives a global RK4 error of order (h/tau)^4 ~ 6e-10 relative (measured: 2e-10 on vy);
+    solve_ivp runs DOP853 at rtol 1e-11. The 1e-8 tolerance (relative to each signal's range)
+    leaves a factor ~20 over that estimate and is far below any modelling difference (a wrong
+    sign, factor or term shows up at 1e-3 or more).
     """
     path = plant_fmus["Vehicle"]
     p = params(path)
@@ -99,7 +100,7 @@ def test_matches_scipy_solution_of_the_documented_equations(plant_fmus, open_fmu
     fmu_arr, ref_arr = np.array(fmu_rows), np.array(ref_rows)
     scale = np.ptp(ref_arr, axis=0) + 1e-3
     err = np.max(np.abs(fmu_arr - ref_arr), axis=0) / scale
-    assert np.all(err < 1e-6), dict(zip(STATES, err, strict=True))
+    assert np.all(err < 1e-8), dict(zip(STATES, err, strict=True))
     # the manoeuvre really was nonlinear: the front tyre went well past the linear range
     assert np.max(np.abs(np.array(ref_rows)[:, 5])) > 0.3
 
