@@ -83,6 +83,7 @@ _OUTPUT_INFO = {
     "de_y_dt": ("Real", "m/s", "filtered de_y/dt used by the arbitration"),
     "mpc_iterations": ("Integer", "", "qrqp iterations of this step"),
     "solve_time": ("Real", "s", "wall time of the QP solve (clock_gettime, CLOCK_MONOTONIC)"),
+    "solve_cpu_time": ("Real", "s", "CPU time of this thread in the QP solve (no preemption)"),
     "step_time": ("Real", "s", "wall time of the whole controller step (pre + QP + post)"),
 }
 _MAY_BE_ZERO = {"controller_enabled", "w_vy", "w_r", "w_omega", "w_T", "w_dT", "K_max",

@@ -41,11 +41,15 @@ typedef struct {
 
 const size_t scmil_model_state_size = sizeof(CtrlState);
 
-static double now_s(void) {
+static double clock_s(clockid_t id) {
     struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
+    clock_gettime(id, &ts);
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
+
+/* wall time; and CPU time of this thread (excludes preemption by other processes) */
+static double now_s(void) { return clock_s(CLOCK_MONOTONIC); }
+static double cpu_s(void) { return clock_s(CLOCK_THREAD_CPUTIME_ID); }
 
 static void gather(ScmilContext *ctx, CtrlState *st) {
     for (int i = 0; i < CTRL_NU; ++i) st->u[i] = ctx->v[CTRL_U_VR[i]];
@@ -79,6 +83,7 @@ int scmil_model_initialize(ScmilContext *ctx, double t0) {
     publish(ctx, st);
     ctx->v[VR_mpc_iterations] = 0;
     ctx->v[VR_solve_time] = 0;
+    ctx->v[VR_solve_cpu_time] = 0;
     ctx->v[VR_step_time] = 0;
     return 0;
 }
@@ -90,7 +95,7 @@ int scmil_model_update_outputs(ScmilContext *ctx) {
 
 int scmil_model_do_step(ScmilContext *ctx, double t, double h) {
     CtrlState *st = (CtrlState *)ctx->state;
-    double t_start, t_qp0, t_qp1;
+    double t_start, t_qp0, t_qp1, c_qp0, c_qp1;
     int rc;
     if (h > CTRL_TS * (1.0 + 1e-9)) {
         scmil_log_error(ctx, "SharedController: doStep h = %g s at t = %g s is longer than the MPC "
@@ -117,9 +122,11 @@ int scmil_model_do_step(ScmilContext *ctx, double t, double h) {
     st->arg[8] = st->lam_x0; st->arg[9] = st->lam_a0; st->arg[10] = 0; st->arg[11] = 0;
     st->res[0] = st->U; st->res[1] = &st->cost; st->res[2] = st->lam_a; st->res[3] = st->lam_x;
     scmil_ctrl_qp_iterations = 0;
+    c_qp0 = cpu_s();
     t_qp0 = now_s();
     rc = scmil_ctrl_qp(st->arg, st->res, st->iw, st->w, 0);
     t_qp1 = now_s();
+    c_qp1 = cpu_s();
     st->qp_ok = (rc == 0) ? 1.0 : 0.0;
 
     /* post(u, dt, p, s, aux, U, lam_x, lam_a, qp_ok) -> y, s_next */
@@ -135,6 +142,7 @@ int scmil_model_do_step(ScmilContext *ctx, double t, double h) {
     publish(ctx, st);
     ctx->v[VR_mpc_iterations] = (double)scmil_ctrl_qp_iterations;
     ctx->v[VR_solve_time] = t_qp1 - t_qp0;
+    ctx->v[VR_solve_cpu_time] = c_qp1 - c_qp0;
     ctx->v[VR_step_time] = now_s() - t_start;
     return 0;
 }

@@ -1,0 +1,191 @@
+"""``scmil bench mpc``: solve time of the generated MPC in a closed lane-keeping loop.
+
+Runs Vehicle + Steering + SharedController FMUs with the road unit (20 m/s, 500 m radius left
+curve after a clothoid, no driver torque) and reads the FMU's ``solve_time`` (qrqp call,
+generated C, clock_gettime) and ``step_time`` (whole controller step) at every controller step.
+Then it replays the recorded controller inputs through the Python reference (the same CasADi
+Functions), and solves the same QPs from Python with general-purpose solvers (IPOPT through
+nlpsol, OSQP through qpsol) to give a ratio. Prints p50 / p99 / max; no pass/fail exit code
+beyond errors (speed is measured, not asserted).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+GOAL_P50_US = 50.0
+GOAL_MAX_US = 300.0
+
+
+def lane_keeping_loop(fmu_paths: Mapping[str, Path], t_end: float, speed: float = 20.0,
+                      radius: float = 500.0, interval: float | None = None, e_y0: float = 0.0
+                      ) -> dict[str, np.ndarray]:
+    """Closed loop with no driver: straight 100 m, clothoid 60 m, arc of ``radius``; the car
+    starts ``e_y0`` to the left of the lane centre (a large offset activates the bounds)."""
+    from controller.params import load_params
+    from harness.fmu_unit import FmuUnit
+    from harness.master import Master
+    from harness.portmap import PORTMAP_DIR
+    from harness.recorder import Recorder
+    from harness.road import Road, RoadUnit, Segment
+    from harness.speed import SpeedUnit
+    from harness.system import System
+    from harness.unit import Port, PythonUnit
+
+    P = load_params()
+
+    class NoDriver(PythonUnit):
+        outputs = (Port("T_driver", "N.m"), Port("ttc_left", "s", 1e3))
+        feedthrough = False
+
+    road = Road([Segment(100.0, 0.0), Segment(60.0, 0.0, 1 / radius),
+                 Segment(speed * t_end + 100.0, 1 / radius)])
+
+    def fmu(model: str, name: str, step: float, **params: float) -> FmuUnit:
+        return FmuUnit(fmu_paths[model], name=name, portmap=PORTMAP_DIR / f"{model}.toml",
+                       parameters=params, step_size=step)
+
+    units = [
+        fmu("Vehicle", "vehicle", 1e-3, vx0=speed, y0=e_y0), fmu("Steering", "steering", 1e-3),
+        fmu("SharedController", "controller", P.Ts_ctrl),
+        RoadUnit(road, preview_n=P.N, preview_dt=P.Ts, step_size=P.Ts_ctrl),
+        SpeedUnit(speed, step_size=P.Ts_ctrl), NoDriver("env"),
+    ]
+    con = [("steering.delta", "vehicle.delta"), ("vehicle.Fyf", "steering.Fyf"),
+           ("speed.Fx", "vehicle.Fx"), ("vehicle.vx", "speed.vx"),
+           ("controller.T_assist", "steering.T_assist"), ("env.T_driver", "steering.T_driver"),
+           ("env.T_driver", "controller.T_driver"), ("env.ttc_left", "controller.ttc_left")]
+    con += [(f"vehicle.{p}", f"road.{p}") for p in ("x", "y", "psi", "vx")]
+    con += [(f"road.{p}", f"controller.{p}") for p in ("e_y", "e_psi", "kappa")]
+    con += [(f"road.kappa_preview_{k}", f"controller.kappa_preview_{k}")
+            for k in range(1, P.N + 1)]
+    con += [(f"vehicle.{p}", f"controller.{p}") for p in ("vx", "vy", "r")]
+    con += [(f"steering.{p}", f"controller.{p}") for p in ("theta", "omega")]
+    system = System(units, con, base_step=1e-3, steps={u.name: u.step_size for u in units})
+    return Master(system, recorder=Recorder(interval=interval)).run(t_end).as_dict()
+
+
+def _pct(x: np.ndarray) -> tuple[float, float, float]:
+    return float(np.percentile(x, 50)), float(np.percentile(x, 99)), float(np.max(x))
+
+
+def _general_solvers(N: int, A: np.ndarray):
+    """The same QP for general-purpose solvers, H and g as parameters (built once)."""
+    import casadi as ca
+
+    x = ca.SX.sym("x", N)
+    Hs = ca.SX.sym("H", N, N)
+    gs = ca.SX.sym("g", N)
+    p = ca.vertcat(ca.vec(Hs), gs)
+    f = 0.5 * ca.dot(x, ca.mtimes(Hs, x)) + ca.dot(gs, x)
+    nlp = {"x": x, "p": p, "f": f, "g": ca.mtimes(ca.DM(A), x)}
+    ipopt = ca.nlpsol("ipopt_qp", "ipopt", nlp, {
+        "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-10})
+    osqp = ca.conic("osqp_qp", "osqp", {"h": ca.Sparsity.dense(N, N), "a": ca.DM(A).sparsity()},
+                    {"print_time": False, "osqp.verbose": False, "osqp.eps_abs": 1e-9,
+                     "osqp.eps_rel": 1e-9, "osqp.max_iter": 20000, "error_on_fail": False})
+    return ipopt, osqp
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="scmil bench mpc", description=__doc__.split("\n")[0])
+    ap.add_argument("--duration", type=float, default=25.0, help="simulated seconds (25)")
+    ap.add_argument("--e-y0", type=float, default=0.0,
+                    help="initial lateral offset, m (e.g. 1.0 makes the torque-rate bound active)")
+    ap.add_argument("--python-samples", type=int, default=300,
+                    help="QPs solved from Python per general-purpose solver (300)")
+    args = ap.parse_args(argv)
+
+    from controller import step
+    from controller.params import load_params
+    from controller.reference import ControllerReference
+    from fmus.build import ensure_built
+
+    P = load_params()
+    paths = ensure_built()
+    t0 = time.perf_counter()
+    res = lane_keeping_loop(paths, args.duration, interval=P.Ts_ctrl, e_y0=args.e_y0)
+    wall = time.perf_counter() - t0
+    sel = res["time"] > 0  # first record is the initialization (no solve)
+    solve = res["solve_time"][sel] * 1e6
+    stept = res["step_time"][sel] * 1e6
+    cpu = res["solve_cpu_time"][sel] * 1e6
+    iters = res["mpc_iterations"][sel]
+    n = len(solve)
+    print(f"closed loop: {args.duration:g} s at 20 m/s, R = 500 m, e_y(0) = {args.e_y0:g} m, "
+          f"N = {P.N}, Ts = {P.Ts} s, "
+          f"controller every {P.Ts_ctrl} s -> {n} MPC solves ({wall:.1f} s wall)")
+    print(f"  max |e_y| after 10 s: {np.abs(res['e_y'][res['time'] >= 10]).max():.4f} m, "
+          f"failed solves: {int(np.sum(res['mpc_status'][sel] != 0))}, "
+          f"qrqp iterations: median {np.median(iters):g}, max {iters.max():g}")
+    p50, p99, mx = _pct(solve)
+    print(f"generated C, qrqp solve (FMU solve_time): p50 {p50:7.1f} us  p99 {p99:7.1f} us  "
+          f"max {mx:7.1f} us")
+    c50, c99, cmx = _pct(cpu)
+    print(f"generated C, qrqp solve, thread CPU time:  p50 {c50:7.1f} us  p99 {c99:7.1f} us  "
+          f"max {cmx:7.1f} us  (excludes preemption by other processes)")
+    s50, s99, smx = _pct(stept)
+    print(f"generated C, whole step (FMU step_time):  p50 {s50:7.1f} us  p99 {s99:7.1f} us  "
+          f"max {smx:7.1f} us")
+    big = np.argsort(solve)[::-1][:3]
+    print("  slowest solves (wall us / CPU us / iterations): " + ", ".join(
+        f"{solve[i]:.0f}/{cpu[i]:.0f}/{iters[i]:g}" for i in big))
+    print(f"  goal p50 <= {GOAL_P50_US:g} us: {'met' if p50 <= GOAL_P50_US else 'MISSED'}; "
+          f"max <= {GOAL_MAX_US:g} us: wall {'met' if mx <= GOAL_MAX_US else 'MISSED'}, "
+          f"CPU {'met' if cmx <= GOAL_MAX_US else 'MISSED'}")
+
+    # replay the recorded controller inputs through the Python reference (same Functions)
+    ref = ControllerReference()
+    names = ref.input_names
+    rows = np.flatnonzero(res["time"] >= 0)
+    u_at = {nm: res[nm] for nm in names}
+    ref.initialize({nm: float(u_at[nm][rows[0]]) for nm in names})
+    qps, py_qrqp, dev = [], [], 0.0
+    for i in rows[:-1]:
+        u = {nm: float(u_at[nm][i]) for nm in names}
+        t1 = time.perf_counter()
+        y = ref.step(u, P.Ts_ctrl)
+        py_qrqp.append(time.perf_counter() - t1)
+        dev = max(dev, abs(y["T_mpc"] - float(res["T_mpc"][i + 1])))
+        qps.append(ref.last_qp["in"])
+    print(f"Python reference replay: max |T_mpc(reference) - T_mpc(FMU)| = {dev:.2e} N.m")
+    A = np.array(step.rate_matrix(P.N).full())
+    ipopt, osqp = _general_solvers(P.N, A)
+    pick = np.linspace(0, len(qps) - 1, min(args.python_samples, len(qps))).astype(int)
+    t_ip, t_os, err_ip, err_os = [], [], 0.0, 0.0
+    for j in pick:
+        q = qps[j]
+        H, g = np.array(q["h"]), np.array(q["g"]).ravel()
+        bnd = {"lbx": q["lbx"], "ubx": q["ubx"], "lbg": q["lba"], "ubg": q["uba"]}
+        t1 = time.perf_counter()
+        sol = ipopt(x0=q["x0"], p=np.concatenate([H.ravel(order="F"), g]), **bnd)
+        t_ip.append(time.perf_counter() - t1)
+        t1 = time.perf_counter()
+        so = osqp(h=H, g=g, a=A, lba=q["lba"], uba=q["uba"], lbx=q["lbx"], ubx=q["ubx"],
+                  x0=q["x0"])
+        t_os.append(time.perf_counter() - t1)
+        ref_qp = ref.fn.qp(h=H, g=g, a=A, lba=q["lba"], uba=q["uba"], lbx=q["lbx"],
+                           ubx=q["ubx"], x0=q["x0"], lam_x0=q["lam_x0"], lam_a0=q["lam_a0"])
+        err_ip = max(err_ip, float(np.abs(np.array(sol["x"]) - np.array(ref_qp["x"])).max()))
+        err_os = max(err_os, float(np.abs(np.array(so["x"]) - np.array(ref_qp["x"])).max()))
+    py = np.array(py_qrqp) * 1e6
+    ip, os_ = np.array(t_ip) * 1e6, np.array(t_os) * 1e6
+    print(f"Python, whole reference step (CasADi VM + qrqp): p50 {np.median(py):8.1f} us  "
+          f"max {py.max():8.1f} us  ({len(py)} steps)")
+    print(f"Python, IPOPT (nlpsol) on the same QPs:          p50 {np.median(ip):8.1f} us  "
+          f"max {ip.max():8.1f} us  ({len(ip)} QPs, max |x - qrqp| {err_ip:.1e})")
+    print(f"Python, OSQP (qpsol) on the same QPs:            p50 {np.median(os_):8.1f} us  "
+          f"max {os_.max():8.1f} us  ({len(os_)} QPs, max |x - qrqp| {err_os:.1e})")
+    print(f"ratio p50 IPOPT-from-Python / generated-C qrqp: {np.median(ip) / p50:.0f}x; "
+          f"OSQP-from-Python / generated-C qrqp: {np.median(os_) / p50:.0f}x")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
