@@ -47,6 +47,8 @@ def _text(value: Any) -> str:
         return NOT_RECORDED
     if isinstance(value, bool):
         return "yes" if value else "no"
+    if isinstance(value, Mapping):
+        return ", ".join(f"{k}: {_text(v)}" for k, v in value.items()) or NOT_RECORDED
     return str(value)
 
 
@@ -82,13 +84,17 @@ def traceability(run: Mapping[str, Any]) -> list[tuple[str, list[tuple[str, str]
     ]
     groups = [("Provenance", provenance), ("FMUs (path, SHA-256, GUID)",
                                            _fmu_rows(_get(run, "fmus")))]
-    for title, key in (("Package and compiler versions", "versions"),
-                       ("Parameters", "parameters")):
-        value = _get(run, key)
-        groups.append((title, flatten(value) if value else [(key, NOT_RECORDED)]))
+    versions = _get(run, "versions")
+    rows = flatten(versions) if isinstance(versions, Mapping) and versions else [
+        ("versions", NOT_RECORDED)]
+    if not any(k.split(".")[-1] in ("compiler", "cc", "gcc", "clang") for k, _ in rows):
+        rows.append(("C compiler", _text(_get(run, "compiler", "environment.compiler"))))
+    groups.append(("Package and compiler versions", rows))
+    params = _get(run, "parameters")
+    groups.append(("Parameters", flatten(params) if params else [("parameters", NOT_RECORDED)]))
     shown = {"git", "git_commit", "git_dirty", "commit", "date", "platform", "scenario",
              "scenario_path", "scenario_sha256", "scenario_file", "fmus", "versions",
-             "parameters"}
+             "parameters", "compiler"}
     rest = {k: v for k, v in run.items() if k not in shown}
     if rest:
         groups.append(("Other run metadata", flatten(rest)))

@@ -230,7 +230,7 @@ def evaluate(ids: list[str], metrics: Mapping[str, float],
             measured = float(raw)
             passed = req.check(measured)
             if math.isnan(measured):
-                reason = f"metric {req.metric!r} is NaN"
+                reason = f"metric {req.metric!r} is NaN (could not be measured in this run)"
             elif not passed:
                 reason = f"measured {_fmt(measured)}, required {req.limit_text()}"
         verdicts.append(Verdict(id=req.id, text=req.text, metric=req.metric, measured=measured,
