@@ -16,14 +16,20 @@ Three layers, from slow to fast:
    (closed-loop lateral dynamics ``wn = sqrt(2)/Tp``, ``zeta = 1/sqrt(2)`` for a kinematic car),
    turned into a wheel angle with the driver's internal steady-state model of the car:
    ``theta_desired = ratio * (wheelbase + k_us * vx^2) * kappa_cmd``.
-3. **Arm**: stiffness and damping between the desired and the actual wheel angle,
-   ``T_driver = hands * sat(K_arm * (theta_desired - theta) - B_arm * omega, T_max)``, so
-   the torque is what the arm really applies against the wheel's motion (structure of the
-   neuromuscular arm models of Pick & Cole 2006-2008 and Abbink et al. 2011; values below).
+3. **Arm**: a learned feed-forward of the steering feel plus stiffness and damping between the
+   desired and the actual wheel angle,
+   ``T_driver = hands * sat(k_align * vx^2 * kappa_cmd + K_arm * (theta_desired - theta)
+   - B_arm * omega, T_max)``, so the torque is what the arm really applies against the wheel's
+   motion (structure of the neuromuscular arm models of Pick & Cole 2006-2008 and Abbink et al.
+   2011; values below). The commands (aim and feed-forward) reach the arm through a first-order
+   neuromuscular activation lag ``tau_nm``. Without the feed-forward the aligning torque
+   (~1.7 N·m at 0.7 m/s²) would hold the wheel well short of the driver's aim with any
+   plausible arm stiffness.
 
 **Release**: while intending a lane change, if the assist torque opposes the driver
 (``T_assist * T_driver < 0``) with ``|T_assist| >= release_torque`` for ``release_time``
-seconds, the driver lets go: ``released`` = 1, the hands come off (``T_driver`` -> 0), the lane
+seconds, the driver lets go: ``released`` = 1, the hands come off (the grip ramps to 0 over
+``letgo_time``, so ``T_driver`` -> 0), the lane
 change is abandoned (target back to the ego lane, pending events dropped) and after
 ``release_hold`` seconds the hands come back (ramped over ``regrip_time``) following the ego lane.
 """
@@ -61,13 +67,19 @@ class DriverParams:
       order identified by Pick & Cole (2006, 2007) for moderately co-contracted arms (stiffness
       of a few to a few tens of N·m/rad); damping chosen for a damping ratio ~0.5-0.7 with the
       wheel's inertia.
+    - ``tau_nm`` 0.1 s: neuromuscular activation lag of the driver's commands (first order;
+      muscle activation time constants of 0.05-0.2 s in driver models, e.g. Hess & Modjtahedzadeh
+      1990, Pick & Cole 2008); the arm's impedance itself acts without lag.
     - ``T_max`` 10 N·m: a sustained one-handed/two-handed steering effort well within human
       capability and above the 5 N·m the paper's driver needed in the low-risk overtaking.
     - ``lc_duration`` 5 s: typical lane-change durations 4-8 s (e.g. Toledo & Zohar 2007).
+    - ``letgo_time`` 0.15 s: opening the grip is fast but not instantaneous.
     - release after ``release_time`` 0.4 s of ``release_torque`` 6 N·m opposition: the paper's
       driver "releases the steering wheel" when the automation resists in the high-risk case.
-    - ``ratio``, ``wheelbase``, ``k_us``: the driver's internal model of the car (nominal values
-      of the project's vehicle; a human learns them).
+    - ``ratio``, ``wheelbase``, ``k_us``, ``k_align``: the driver's internal model of the car
+      (from the nominal vehicle/steering parameters; a human learns them): ratio 15, wheelbase
+      lf + lr = 2.68 m, understeer gradient m/L*(lr/Cf - lf/Cr) = 0.0018 rad/(m/s^2),
+      aligning torque per lateral acceleration trail/ratio * m*lr/L = 2.5 N·m/(m/s^2).
     """
 
     preview_time: float = 1.0
@@ -79,9 +91,12 @@ class DriverParams:
     release_time: float = 0.4
     release_hold: float = 2.0
     regrip_time: float = 0.5
-    ratio: float = 16.0
-    wheelbase: float = 2.7
-    k_us: float = 0.0
+    letgo_time: float = 0.15
+    ratio: float = 15.0
+    wheelbase: float = 2.68
+    k_us: float = 0.0018
+    k_align: float = 2.5
+    tau_nm: float = 0.1
     ego_length: float = 4.7
     enabled: bool = True
     events: tuple[DriverEvent, ...] = field(default_factory=tuple)
@@ -144,6 +159,8 @@ class DriverUnit(PythonUnit):
         self._t_release = -math.inf
         self._oppose = 0.0
         self._hands = 1.0 if self.p.enabled else 0.0
+        self._cmd: tuple[float, float] | None = None
+        self._raw = (0.0, 0.0)
 
     def initialize(self, t0: float) -> None:
         self._reset()
@@ -164,8 +181,9 @@ class DriverUnit(PythonUnit):
         self._t_lc = t
 
     # -- outputs --------------------------------------------------------------------------------
-    def update(self, t: float) -> None:
-        u, y, p = self.u, self.y, self.p
+    def _commands(self, t: float) -> tuple[float, float]:
+        """Raw neural commands at ``t``: desired wheel angle and steering-feel torque."""
+        u, p = self.u, self.p
         vx = max(u["vx"], 1.0)
         tp = p.preview_time
         dist = vx * tp
@@ -173,12 +191,23 @@ class DriverUnit(PythonUnit):
         d_goal = self.target_offset(t + tp)
         k_cmd = k_road + 2.0 * (d_goal - u["e_y"] - dist * math.sin(u["e_psi"])) / (dist * dist)
         theta_d = p.ratio * (p.wheelbase + p.k_us * vx * vx) * k_cmd
-        torque = p.K_arm * (theta_d - u["theta"]) - p.B_arm * u["omega"]
+        return theta_d, p.k_align * vx * vx * k_cmd
+
+    def update(self, t: float) -> None:
+        u, y, p = self.u, self.y, self.p
+        self._raw = self._commands(t)
+        if self._cmd is None:
+            self._cmd = self._raw
+        theta_d, t_ff = self._cmd
+        # the arm's intrinsic impedance acts at once on the wheel's motion; the commands
+        # (aim and feel torque) come through the activation lag
+        torque = t_ff + p.K_arm * (theta_d - u["theta"]) - p.B_arm * u["omega"]
         torque = max(-p.T_max, min(p.T_max, torque))
         y["T_driver"] = self._hands * torque
         y["theta_desired"] = theta_d
         y["intention"] = self._intention
-        y["released"] = 1.0 if (self._released > 0.5 and self._hands < 1.0) else 0.0
+        back = self._t_release + self.p.release_hold + self.p.regrip_time
+        y["released"] = 1.0 if (self._released > 0.5 and t < back) else 0.0
         y["hands"] = self._hands
         y["target_d"] = self.target_offset(t)
 
@@ -200,6 +229,10 @@ class DriverUnit(PythonUnit):
         t1 = t + h
         if not p.enabled:
             return
+        # neuromuscular activation: first-order lag of the commands (exact discretisation)
+        a = 1.0 - math.exp(-h / p.tau_nm) if p.tau_nm > 0 else 1.0
+        (th, ff), (th_r, ff_r) = self._cmd, self._raw
+        self._cmd = (th + a * (th_r - th), ff + a * (ff_r - ff))
         events = p.events
         if self._released < 0.5 and self._next_event < len(events):
             ev = events[self._next_event]
@@ -229,7 +262,7 @@ class DriverUnit(PythonUnit):
         if self._released > 0.5:
             since = t1 - self._t_release
             if since < p.release_hold:
-                self._hands = 0.0
+                self._hands = max(0.0, 1.0 - since / p.letgo_time) if p.letgo_time > 0 else 0.0
             else:
                 self._hands = min(1.0, (since - p.release_hold) / max(p.regrip_time, 1e-9))
 
