@@ -20,21 +20,20 @@ from reports.regress import (
     Tolerances,
     baseline_path,
     compare_signal,
+    downsample,
     load_tolerances,
     read_baseline,
 )
 from reports.results import ResultsError, scenario_folders
-from reports.timeseries import Series, TimeSeriesError, read_timeseries, resample, write_timeseries
+from reports.timeseries import Series, TimeSeriesError, read_timeseries, write_timeseries
 
 
-def downsample(result: Series, tols: Tolerances, source: Path) -> Series:
-    """The baseline of one result: ``time`` + the tolerance file's signals at ``rate_hz``."""
+def _downsample(result: Series, tols: Tolerances, source: Path) -> Series:
     missing = [s for s in tols.signals if s not in result]
     if missing:
         raise RegressError(f"{source}: signal(s) {', '.join(missing)} named in "
                            f"{tols.path.name} are not in the results")
-    sub = {"time": result["time"], **{s: result[s] for s in tols.signals}}
-    return resample(sub, tols.rate_hz)
+    return downsample(result, tols)
 
 
 def update(results_dir: str | Path, baselines: str | Path = REPO_BASELINES,
@@ -45,7 +44,7 @@ def update(results_dir: str | Path, baselines: str | Path = REPO_BASELINES,
     lines = []
     for folder in scenario_folders(results_dir):
         csv = folder / "timeseries.csv"
-        new = downsample(read_timeseries(csv), tols, csv)
+        new = _downsample(read_timeseries(csv), tols, csv)
         path = baseline_path(baselines, folder.name)
         if path.is_file():
             try:

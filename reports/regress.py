@@ -1,6 +1,7 @@
 """``scmil regress RESULTS_DIR``: compare scenario time series with committed baselines.
 
-Each signal must stay inside a tube around its baseline (the csv-compare algorithm FMPy's
+The result is sampled at the baseline's rate (as the baseline was made from a result), then each
+signal must stay inside a tube around its baseline (the csv-compare algorithm FMPy's
 ``fmpy.util.validate_signal`` also uses): at time t the allowed band is
 [min, max] of the baseline over [t - time, t + time], widened by ``max(abs, rel * range)``
 where ``range`` is the baseline's max - min. A time tolerance lets edges move a little in time
@@ -23,7 +24,7 @@ import numpy as np
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
 from reports.results import ResultsError, scenario_folders
-from reports.timeseries import Series, TimeSeriesError, read_timeseries
+from reports.timeseries import Series, TimeSeriesError, read_timeseries, resample
 
 REPO_BASELINES = Path(__file__).resolve().parent.parent / "tests" / "baselines"
 _TOL_KEYS = {"abs", "rel", "time", "clip", "unit", "why"}
@@ -205,8 +206,19 @@ def read_baseline(path: Path, tols: Tolerances) -> Series:
     return base
 
 
+def downsample(result: Series, tols: Tolerances, signals: list[str] | None = None) -> Series:
+    """``time`` + ``signals`` (default: the tolerance file's) sampled at ``rate_hz``: how a
+    baseline is made, and how a result is sampled before it is compared with one, so that an
+    unchanged toolchain reproduces its baseline exactly."""
+    names = list(tols.signals) if signals is None else signals
+    sub = {"time": result["time"], **{s: result[s] for s in names}}
+    return resample(sub, tols.rate_hz)
+
+
 def compare_scenario(stem: str, result: Series, base: Series, tols: Tolerances
                      ) -> list[SignalVerdict]:
+    """Verdict per signal; the result is first sampled like its baseline (``downsample``)."""
+    result = downsample(result, tols, [s for s in tols.signals if s in result])
     out = []
     for name, tol in tols.signals.items():
         if name not in result:
