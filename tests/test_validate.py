@@ -1,0 +1,124 @@
+"""`scmil validate`: every check runs on the real FMUs and passes, each check can fail, and a
+missing part is reported n/a rather than skipped."""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import io
+import json
+from pathlib import Path
+
+import lxml.html
+import numpy as np
+import pytest
+
+from harness import reference_models as refm
+from harness import validate
+from reports.html import PNG_MAGIC
+from reports.junit import validate_junit
+
+
+@pytest.fixture(scope="module")
+def paths() -> dict[str, Path]:
+    return validate.fmu_paths()
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, str, Path]:
+    out = tmp_path_factory.mktemp("validation")
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = validate.main(["--out", str(out), "--duration", "5"])
+    return code, buf.getvalue(), out
+
+
+def test_all_checks_run_and_pass(report: tuple[int, str, Path]) -> None:
+    code, printed, out = report
+    data = json.loads((out / "validation.json").read_text(encoding="utf-8"))
+    bad = [c for c in data["checks"] if c["status"] != "pass"]
+    assert not bad, bad
+    assert code == 0 and data["passed"]
+    ids = {c["id"] for c in data["checks"]}
+    for needed in ("ENV-PYTHON", "ENV-CC", "FMU-Vehicle", "FMU-Steering", "FMU-SharedController",
+                   "PLANT-VEH-STEP", "PLANT-VEH-LIMIT", "PLANT-STE-STEP", "PLANT-STE-NONLIN",
+                   "CTRL-T_assist", "CTRL-LoSA", "DET-PLANT", "DET-SCENARIO", "CONV-ORDER",
+                   "CONV-ERROR-1MS"):
+        assert needed in ids
+    assert f"report: {out / 'validation.html'}" in printed
+
+
+def test_report_files_are_well_formed(report: tuple[int, str, Path]) -> None:
+    _, _, out = report
+    doc = lxml.html.fromstring((out / "validation.html").read_text(encoding="utf-8"))
+    imgs = doc.xpath("//img")
+    assert len(imgs) >= 6  # plant overlays, controller overlay, convergence
+    for img in imgs:
+        raw = base64.b64decode(img.get("src").split(",", 1)[1], validate=True)
+        assert raw.startswith(PNG_MAGIC)
+    validate_junit(out / "validation.xml")
+
+
+# --- each check can fail ------------------------------------------------------------------
+
+
+def _steering_step(paths: dict[str, Path]) -> dict[str, np.ndarray]:
+    zero = {"T_driver": 0.0, "T_assist": 0.0, "Fyf": 0.0}
+    return validate.run_fmu(paths["Steering"], {"T_fric": 0.0},
+                            [(0.0, zero), (0.1, {**zero, "T_driver": 2.0})], 1.5, 1e-3,
+                            ["theta", "omega", "delta"])
+
+
+def test_plant_check_detects_a_wrong_parameter(paths: dict[str, Path]) -> None:
+    fmu = _steering_step(paths)
+    good = refm.steering_closed_form(fmu["time"], 0.1, 2.0)
+    bad = refm.steering_closed_form(fmu["time"], 0.1, 2.0, {"B": refm.STEERING["B"] * 1.3})
+    sig = {"theta": 0.01, "omega": 0.01}
+    assert validate._rel_error(fmu, good, sig)[0] <= validate.PLANT_REL_TOL
+    assert validate._rel_error(fmu, bad, sig)[0] > 1e3 * validate.PLANT_REL_TOL
+
+    text, params, x0, schedule, t_end = validate.VEHICLE_CASES["PLANT-VEH-STEP"]
+    fmu_v = validate.run_fmu(paths["Vehicle"], {"vx0": x0["vx"]}, schedule, 2.0, 1e-3,
+                             list(validate.VEHICLE_SIGNALS))
+    wrong = refm.vehicle_reference(fmu_v["time"], schedule, x0, {"Cf": 1.3 * 160000.0})
+    assert validate._rel_error(fmu_v, wrong, validate.VEHICLE_SIGNALS)[0] > 1e-3
+
+
+def test_controller_check_detects_a_different_tuning(paths: dict[str, Path], tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    from controller import reference
+
+    original = reference.ControllerReference.__init__
+
+    def detuned(self, *a, **k) -> None:  # the reference with a 10 % stiffer LoHA
+        original(self, *a, **k)
+        self.set_parameter("K_max", self.p[list(reference.step.PARAM_NAMES).index("K_max")] * 1.1)
+
+    monkeypatch.setattr(reference.ControllerReference, "__init__", detuned)
+    sec = validate.check_controller(paths, tmp_path, t_end=5.0)
+    failed = {r.id for r in sec.rows if r.status == "fail"}
+    assert "CTRL-T_loha" in failed and "CTRL-T_assist" in failed
+
+
+def test_determinism_comparison_sees_one_ulp() -> None:
+    a = {"time": np.arange(3.0), "y": np.array([1.0, 2.0, 3.0]), "solve_time": np.ones(3)}
+    b = {k: v.copy() for k, v in a.items()}
+    b["solve_time"] += 1.0  # computing time: ignored
+    assert validate._identical(a, b) == (0.0, 2)
+    b["y"][1] = np.nextafter(2.0, 3.0)
+    assert validate._identical(a, b)[0] > 0
+    b["y"][1] = np.nan
+    assert validate._identical(a, b)[0] == np.inf
+
+
+def test_missing_parts_are_reported_not_available(tmp_path: Path) -> None:
+    for sec in (validate.check_plants({}, tmp_path), validate.check_controller({}, tmp_path),
+                validate.check_convergence({}, tmp_path),
+                validate.check_determinism({}, None, None)):
+        assert sec.status == "n/a"
+        assert all(r.status == "n/a" and r.reason.startswith("not available:") for r in sec.rows)
+
+
+def test_bad_scenario_argument(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    assert validate.main(["--out", str(tmp_path), "--scenario", str(tmp_path / "x.toml")]) == 2
+    assert "scenario not found" in capsys.readouterr().err
