@@ -145,6 +145,9 @@ def plot_birds_eye(csv_path: str | Path, png_path: str | Path, title: str = "",
         else:
             ax.plot(s["x"], s["y"], color="tab:blue", lw=1.5, label="ego")
         ax.plot(s["x"][marks], s["y"][marks], "o", color="tab:blue", ms=3)
+        for k in marks[1::2]:  # every 4 s: enough to pair ego and traffic markers by time
+            ax.annotate(f"{t[k]:g} s", (s["x"][k], s["y"][k]), textcoords="offset points",
+                        xytext=(0, 6), ha="center", fontsize=7, color="tab:blue")
     else:
         _no_data(ax, "x, y")
     for i, (name, (tx, ty)) in enumerate(traffic_tracks(s).items()):

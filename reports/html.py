@@ -109,8 +109,10 @@ _ENV = jinja2.Environment(
 
 
 def render_html(title: str, sections: list[Section], subtitle: str = "",
-                extra: Section | None = None, generated: str | None = None) -> str:
-    """The whole report as one HTML string."""
+                extra: Section | None = None, generated: str | None = None,
+                words: tuple[str, str] = ("section", "check")) -> str:
+    """The whole report as one HTML string; ``words`` name what sections and rows are
+    (("scenario", "requirement") in the V&V report)."""
     counts = {s: sum(sec.counts[s] for sec in sections) for s in STATUSES}
     return _ENV.get_template("report.html.j2").render(
         title=title,
@@ -120,6 +122,7 @@ def render_html(title: str, sections: list[Section], subtitle: str = "",
         extra=extra,
         status=overall_status(sections),
         counts=counts,
+        words=words,
     )
 
 

@@ -102,7 +102,9 @@ def traceability(run: Mapping[str, Any]) -> list[tuple[str, list[tuple[str, str]
 
 
 def _lane_width(run: Mapping[str, Any]) -> float:
-    for key, value in flatten(run.get("parameters") or {}):
+    """The road's lane width from run.json (scenario or parameters), else the default."""
+    for key, value in flatten({"scenario": run.get("scenario") or {},
+                               "parameters": run.get("parameters") or {}}):
         if key.split(".")[-1] == "lane_width":
             try:
                 return float(value)
@@ -191,7 +193,7 @@ def write_report(results_dir: str | Path, out_dir: str | Path | None = None,
         sections = [scenario_section(r, Path(tmp)) for r in results]
     uncovered = uncovered_section(results, cat)
     html = render_html("scmil V&V report", sections, subtitle=f"results {results_dir}",
-                       extra=uncovered)
+                       extra=uncovered, words=("scenario", "requirement"))
     out.mkdir(parents=True, exist_ok=True)
     paths = {
         "html": write_html(out / "report.html", html),
