@@ -62,14 +62,13 @@ class ControllerReference:
         qp_in = self.fn.pre(u=u, dt=dt, p=self.p, s=self.s)
         sol = self.fn.qp(
             h=qp_in["h"], g=qp_in["g"], a=self._a(), lba=qp_in["lba"], uba=qp_in["uba"],
-            lbx=qp_in["lbx"], ubx=qp_in["ubx"], x0=qp_in["x0"], lam_x0=qp_in["lam_x0"],
-            lam_a0=qp_in["lam_a0"],
+            lbx=qp_in["lbx"], ubx=qp_in["ubx"], x0=qp_in["x0"],
         )
         stats = self.fn.qp.stats()
         self.last_qp = {"in": qp_in, "sol": sol, "stats": stats}
         res = self.fn.post(
-            u=u, dt=dt, p=self.p, s=self.s, aux=qp_in["aux"], U=sol["x"], lam_x=sol["lam_x"],
-            lam_a=sol["lam_a"], qp_ok=1.0 if stats["success"] else 0.0,
+            u=u, dt=dt, p=self.p, s=self.s, aux=qp_in["aux"], U=sol["x"],
+            qp_ok=1.0 if stats["success"] else 0.0,
         )
         self.s = np.array(res["s_next"], dtype=float).ravel()
         out = dict(zip(step.OUTPUT_NAMES, np.array(res["y"], dtype=float).ravel(), strict=True))

@@ -3,16 +3,18 @@ FMU (controller/codegen.py) and evaluated from Python (controller/reference.py).
 
 One step at time t with period dt (= the FMU's communication step h):
 
-1. ``pre(u, dt, p, s)``: de_y/dt filter, condensed QP (H, g, bounds, rate rows), warm start
-   (previous plan shifted by dt/Ts, previous multipliers), and the row that maps the plan to the
-   predicted steering-wheel angle ``theta_ref``.
+1. ``pre(u, dt, p, s)``: condensed QP (H, g, bounds, rate rows); primal warm start = the
+   previous plan shifted by dt/Ts; ``aux`` = theta_ref, the automation's intended wheel angle.
+   (Multipliers are NOT carried over: a warm-started active set made qrqp cycle to its
+   iteration limit on a well-conditioned QP, and raised the worst case from 10 to 38
+   iterations in the bounds-active recovery case; the primal start alone has no such failure.)
 2. ``qp``: the qrqp solver (a CasADi conic Function) on that QP.
-3. ``post(u, dt, p, s, aux, U, lam_x, lam_a, qp_ok)``: fallback on failure, arbitration
+3. ``post(u, dt, p, s, aux, U, qp_ok)``: fallback on failure, de_y/dt filter, arbitration
    (LoHA, LoSA), LoSA rate limit, LoHA torque, assist torque and saturation, next state.
 
 ``init(u, p)`` gives the outputs and state at t0 (arbitration only, zero torques).
 
-Vector layouts are fixed here (INPUT_NAMES, OUTPUT_NAMES, state_layout) and shared with the C
+Vector layouts are fixed here (input_names, OUTPUT_NAMES, StateLayout) and shared with the C
 wrapper through the generated header ``controller_layout.h``.
 """
 
@@ -44,7 +46,7 @@ def input_names(N: int) -> tuple[str, ...]:
 
 @dataclass(frozen=True)
 class StateLayout:
-    """Offsets into the state vector: plan U (N), lam_x (N), lam_a (N), then scalars."""
+    """Offsets into the state vector: the plan U (N), then scalars."""
 
     N: int
 
@@ -53,11 +55,11 @@ class StateLayout:
         return ("T_prev", "losa_prev", "ey_prev", "dey", "fail_time")
 
     def index(self, name: str) -> int:
-        return 3 * self.N + self.scalars.index(name)
+        return self.N + self.scalars.index(name)
 
     @property
     def size(self) -> int:
-        return 3 * self.N + len(self.scalars)
+        return self.N + len(self.scalars)
 
 
 @dataclass(frozen=True)
@@ -105,7 +107,7 @@ def build(
     lay = StateLayout(N)
     s = ca.SX.sym("s", lay.size)
     S = {n: s[lay.index(n)] for n in lay.scalars}
-    plan_prev, lamx_prev, lama_prev = s[:N], s[N:2 * N], s[2 * N:3 * N]
+    plan_prev = s[:N]
     dt = ca.SX.sym("dt")
 
     # ---------------- pre: the condensed QP ----------------
@@ -114,7 +116,7 @@ def build(
     Ad, Bd = prediction_model.discrete(vx, P, Ts)
     kap = [U_in["kappa"]] + [U_in[f"kappa_preview_{k}"] for k in range(1, N + 1)]
     kbar = [0.5 * (kap[k] + kap[k + 1]) for k in range(N)]  # curvature averaged over interval k
-    H, g0, gth, cth = _condense(params, P, U_in, S["T_prev"], Ad, Bd, v, kbar)
+    H, g0, theta_d = _condense(params, P, U_in, S["T_prev"], Ad, Bd, v, kbar)
     # rate rows: T_0 - T_prev (over dt) and T_k - T_{k-1} (over Ts)
     Arate = rate_matrix(N)
     r0 = P["dT_max"] * dt
@@ -124,12 +126,12 @@ def build(
     lbx = -P["T_max"] * ca.DM.ones(N)
     ubx = P["T_max"] * ca.DM.ones(N)
     plan_shift = _shift(plan_prev, dt / Ts)
-    aux = ca.vertcat(gth.T, cth)
+    aux = theta_d
     pre = ca.Function(
         "scmil_ctrl_pre", [u, dt, p, s],
-        [ca.densify(e) for e in (H, g0, lba, uba, lbx, ubx, plan_shift, lamx_prev, lama_prev, aux)],
+        [ca.densify(e) for e in (H, g0, lba, uba, lbx, ubx, plan_shift, aux)],
         ["u", "dt", "p", "s"],
-        ["h", "g", "lba", "uba", "lbx", "ubx", "x0", "lam_x0", "lam_a0", "aux"],
+        ["h", "g", "lba", "uba", "lbx", "ubx", "x0", "aux"],
     )
 
     # ---------------- qp: qrqp on the condensed problem ----------------
@@ -146,13 +148,11 @@ def build(
     )
 
     # ---------------- post: fallback, arbitration, LoHA, saturation ----------------
-    aux_in = ca.SX.sym("aux", N + 1)
+    aux_in = ca.SX.sym("aux", 1)
     Usol = ca.SX.sym("Usol", N)
-    lamx = ca.SX.sym("lamx", N)
-    lama = ca.SX.sym("lama", N)
     qp_ok = ca.SX.sym("qp_ok")
     finite = 1
-    for e in ca.vertsplit(ca.vertcat(Usol, lamx, lama)):
+    for e in ca.vertsplit(Usol):
         finite = ca.logic_and(finite, ca.fabs(e) < ca.inf)  # NaN < inf is false
     ok = ca.logic_and(qp_ok > 0.5, finite)
     fail_time = ca.if_else(ok, 0, S["fail_time"] + dt)
@@ -164,7 +164,7 @@ def build(
     plan = ca.if_else(ok, Usol, ca.if_else(hold, fb_plan, ca.DM.zeros(N)))
     T_cmd = ca.if_else(ok, Usol[0], ca.if_else(hold, fb_plan[0], ramp))
     status = ca.if_else(ok, STATUS_OK, ca.if_else(hold, STATUS_HOLD, STATUS_RAMP))
-    theta_ref = ca.dot(aux_in[:N], ca.if_else(ok, Usol, fb_plan)) + aux_in[N]
+    theta_ref = aux_in[0]
 
     dey_raw = (U_in["e_y"] - S["ey_prev"]) / dt
     dey = S["dey"] + dt / (P["dey_tau"] + dt) * (dey_raw - S["dey"])
@@ -179,20 +179,20 @@ def build(
     T_assist = _sat(losa * T_mpc + T_loha, P["T_max"])
     y = ca.vertcat(T_assist, loha, losa, T_mpc, T_loha, theta_ref, status, dey)
     s_next = ca.vertcat(
-        plan, ca.if_else(ok, lamx, ca.DM.zeros(N)), ca.if_else(ok, lama, ca.DM.zeros(N)),
+        plan,
         T_mpc, losa, U_in["e_y"], dey, fail_time,
     )
     post = ca.Function(
-        "scmil_ctrl_post", [u, dt, p, s, aux_in, Usol, lamx, lama, qp_ok], [y, s_next],
-        ["u", "dt", "p", "s", "aux", "U", "lam_x", "lam_a", "qp_ok"], ["y", "s_next"],
+        "scmil_ctrl_post", [u, dt, p, s, aux_in, Usol, qp_ok], [y, s_next],
+        ["u", "dt", "p", "s", "aux", "U", "qp_ok"], ["y", "s_next"],
     )
 
     # ---------------- init: outputs and state at t0 ----------------
     loha0, losa0 = fuzzy.arbitrate(arb, U_in["e_y"], 0, U_in["T_driver"], U_in["ttc_left"])
     y0 = ca.vertcat(0, loha0, losa0, 0, 0, U_in["theta"], STATUS_OK, 0)
-    s0 = ca.vertcat(ca.DM.zeros(3 * N), 0, losa0, U_in["e_y"], 0, 0)
+    s0 = ca.vertcat(ca.DM.zeros(N), 0, losa0, U_in["e_y"], 0, 0)
     init = ca.Function("scmil_ctrl_init", [u, p], [y0, s0], ["u", "p"], ["y", "s"])
-    return ControllerFunctions(params, init, pre, qp, post, N + 1)
+    return ControllerFunctions(params, init, pre, qp, post, 1)
 
 
 #: rows of the cost outputs y = [e_y, e_psi, vy, r - v*kappa, omega] in the state vector
@@ -202,7 +202,8 @@ _Y_ROWS = (2, 3, 0, 1, 5)
 def _condense(params: Params, P, U_in, T_prev, Ad, Bd, v, kbar):
     """Condensed QP ``1/2 U'HU + g'U`` of the horizon cost, built explicitly (O(N^2) terms).
 
-    Cost = sum_k=1..N y_k' W y_k + w_T sum T_k^2 + w_dT sum (T_k - T_k-1)^2 (T_-1 = T_prev).
+    Cost = sum_k=1..N y_k' W y_k + w_T sum (T_k - T_ff_k)^2 + w_dT sum (T_k - T_k-1)^2
+    (T_-1 = T_prev; T_ff_k = steady-state torque of the curve, see feedforward_torque).
     With z_m = C Ad^m b (b = torque column of Bd), y_k = yfree_k + sum_j<k z_(k-1-j) T_j, so
     H_ij = 2 sum_m=0..N-1-max(i,j) z_(m+|i-j|)' W z_m and g_j = 2 sum_m z_m' W yfree_(m+j+1).
     """
@@ -218,13 +219,17 @@ def _condense(params: Params, P, U_in, T_prev, Ad, Bd, v, kbar):
     def wdot(a, c):
         return sum(W[i] * a[i] * c[i] for i in range(5))
 
+    # free response (U = 0) without the driver, and the response to a unit driver torque
     x = ca.vertcat(*[U_in[n] for n in prediction_model.STATE_NAMES])
-    yfree = [None]
+    xd = ca.SX.zeros(prediction_model.NX)
+    yfree, ydrv = [None], [None]
     for k in range(N):
-        x = ca.mtimes(Ad, x) + Bd[:, 1] * U_in["T_driver"] + Bd[:, 2] * kbar[k]
+        x = ca.mtimes(Ad, x) + Bd[:, 2] * kbar[k]
+        xd = ca.mtimes(Ad, xd) + Bd[:, 1]
         yk = [x[i] for i in _Y_ROWS]
         yk[3] = yk[3] - v * kbar[k]
         yfree.append(yk)
+        ydrv.append([xd[i] for i in _Y_ROWS])
     H = ca.SX.zeros(N, N)
     for d in range(N):
         cum = []
@@ -235,18 +240,53 @@ def _condense(params: Params, P, U_in, T_prev, Ad, Bd, v, kbar):
         for j in range(d, N):
             H[j - d, j] = 2 * cum[N - 1 - j]
             H[j, j - d] = H[j - d, j]
-    g = ca.SX.zeros(N)
+    g_auto = ca.SX.zeros(N)
+    g_drv = ca.SX.zeros(N)
     for j in range(N):
-        g[j] = 2 * sum(wdot(z[m], yfree[m + j + 1]) for m in range(N - j))
-    # control conflict: w_T |U|^2 + w_dT |D U - e0 T_prev|^2
+        g_auto[j] = 2 * sum(wdot(z[m], yfree[m + j + 1]) for m in range(N - j))
+        g_drv[j] = 2 * sum(wdot(z[m], ydrv[m + j + 1]) for m in range(N - j))
+    # control conflict: w_T |U - T_ff|^2 + w_dT |D U - e0 T_prev|^2
     D = rate_matrix(N)
     H = H + 2 * P["w_T"] * ca.DM.eye(N) + 2 * P["w_dT"] * ca.DM(ca.mtimes(D.T, D))
-    g[0] = g[0] - 2 * P["w_dT"] * T_prev
-    gth = b[4] * ca.DM.eye(N)[0, :]  # theta at x_1 depends on T_0 only
-    # free theta at x_1
+    T_ff = ca.vertcat(*[feedforward_torque(P, v, kb) for kb in kbar])
+    g_auto = g_auto - 2 * P["w_T"] * T_ff
+    g_auto[0] = g_auto[0] - 2 * P["w_dT"] * T_prev
+    g = g_auto + U_in["T_driver"] * g_drv
+    # theta_ref: the automation's intended wheel angle one MPC step ahead, from the plan the
+    # MPC would make without the driver (unconstrained, then clipped to the torque bound)
+    U_auto = _sat(_chol_solve(H, -g_auto), P["T_max"])
     x1 = ca.mtimes(Ad, ca.vertcat(*[U_in[n] for n in prediction_model.STATE_NAMES]))
-    cth = x1[4] + Bd[4, 1] * U_in["T_driver"] + Bd[4, 2] * kbar[0]
-    return H, g, gth, cth
+    theta_ref = x1[4] + Bd[4, 0] * U_auto[0] + Bd[4, 2] * kbar[0]
+    return H, g, theta_ref
+
+
+def _chol_solve(H: ca.SX, b: ca.SX) -> ca.SX:
+    """Solve H x = b for a symmetric positive definite H by Cholesky (n^3/6 SX operations;
+    CasADi's generic symbolic solve is a QR of ~4x the size). Pivots are floored at 1e-12."""
+    n = H.shape[0]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        d = H[j, j] - sum(L[j][k] * L[j][k] for k in range(j))
+        L[j][j] = ca.sqrt(ca.fmax(d, 1e-12))
+        for i in range(j + 1, n):
+            L[i][j] = (H[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
+    y = [None] * n
+    for i in range(n):
+        y[i] = (b[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i]
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) / L[i][i]
+    return ca.vertcat(*x)
+
+
+def feedforward_torque(P: dict, v, kappa):
+    """Steady-state assist torque of the prediction model on a curve of curvature ``kappa``.
+
+    Steady cornering: Fyf + Fyr = m v^2 kappa and lf Fyf = lr Fyr, so Fyf = m v^2 kappa lr/L;
+    the column then holds the aligning torque trail*Fyf/ratio (omega = 0, no driver torque).
+    """
+    L = P["lf"] + P["lr"]
+    return P["trail"] / P["ratio"] * P["m"] * v * v * kappa * P["lr"] / L
 
 
 def loha_stiffness_reference(P: dict) -> ca.SX:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -24,10 +24,15 @@ GOAL_MAX_US = 300.0
 
 
 def lane_keeping_loop(fmu_paths: Mapping[str, Path], t_end: float, speed: float = 20.0,
-                      radius: float = 500.0, interval: float | None = None, e_y0: float = 0.0
+                      radius: float = 500.0, interval: float | None = None, e_y0: float = 0.0,
+                      controller: Mapping[str, float] | None = None,
+                      T_driver: Callable[[float], float] | None = None,
+                      ttc_left: Callable[[float], float] | None = None,
                       ) -> dict[str, np.ndarray]:
-    """Closed loop with no driver: straight 100 m, clothoid 60 m, arc of ``radius``; the car
-    starts ``e_y0`` to the left of the lane centre (a large offset activates the bounds)."""
+    """Closed loop: straight 100 m, clothoid 60 m, arc of ``radius``; the car starts ``e_y0``
+    to the left of the lane centre (a large offset activates the bounds). ``T_driver(t)`` and
+    ``ttc_left(t)`` are open-loop profiles (default: no driver, no traffic); ``controller``
+    sets SharedController parameters."""
     from controller.params import load_params
     from harness.fmu_unit import FmuUnit
     from harness.master import Master
@@ -40,9 +45,13 @@ def lane_keeping_loop(fmu_paths: Mapping[str, Path], t_end: float, speed: float 
 
     P = load_params()
 
-    class NoDriver(PythonUnit):
+    class Env(PythonUnit):
         outputs = (Port("T_driver", "N.m"), Port("ttc_left", "s", 1e3))
         feedthrough = False
+
+        def update(self, t: float) -> None:
+            self.y["T_driver"] = T_driver(t) if T_driver else 0.0
+            self.y["ttc_left"] = ttc_left(t) if ttc_left else 1e3
 
     road = Road([Segment(100.0, 0.0), Segment(60.0, 0.0, 1 / radius),
                  Segment(speed * t_end + 100.0, 1 / radius)])
@@ -53,9 +62,9 @@ def lane_keeping_loop(fmu_paths: Mapping[str, Path], t_end: float, speed: float 
 
     units = [
         fmu("Vehicle", "vehicle", 1e-3, vx0=speed, y0=e_y0), fmu("Steering", "steering", 1e-3),
-        fmu("SharedController", "controller", P.Ts_ctrl),
+        fmu("SharedController", "controller", P.Ts_ctrl, **dict(controller or {})),
         RoadUnit(road, preview_n=P.N, preview_dt=P.Ts, step_size=P.Ts_ctrl),
-        SpeedUnit(speed, step_size=P.Ts_ctrl), NoDriver("env"),
+        SpeedUnit(speed, step_size=P.Ts_ctrl), Env("env"),
     ]
     con = [("steering.delta", "vehicle.delta"), ("vehicle.Fyf", "steering.Fyf"),
            ("speed.Fx", "vehicle.Fx"), ("vehicle.vx", "speed.vx"),
@@ -171,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
                   x0=q["x0"])
         t_os.append(time.perf_counter() - t1)
         ref_qp = ref.fn.qp(h=H, g=g, a=A, lba=q["lba"], uba=q["uba"], lbx=q["lbx"],
-                           ubx=q["ubx"], x0=q["x0"], lam_x0=q["lam_x0"], lam_a0=q["lam_a0"])
+                           ubx=q["ubx"], x0=q["x0"])
         err_ip = max(err_ip, float(np.abs(np.array(sol["x"]) - np.array(ref_qp["x"])).max()))
         err_os = max(err_os, float(np.abs(np.array(so["x"]) - np.array(ref_qp["x"])).max()))
     py = np.array(py_qrqp) * 1e6

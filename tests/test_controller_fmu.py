@@ -117,7 +117,8 @@ def _run(fmu_path, n_steps: int, retune: dict[int, dict] | None = None):
 
 
 def test_fmu_equals_python_reference(fmu_path) -> None:
-    rows = _run(fmu_path, 1000)
+    # a stiff MPC (small w_T) from 5 s on, so that the bounds become active in the return
+    rows = _run(fmu_path, 1000, {500: {"w_T": 0.002}})
     worst = {n: 0.0 for n in REAL_OUT}
     for yf, yr in rows:
         for n in REAL_OUT:

@@ -47,6 +47,24 @@ def np_discrete(vx: float, p: dict) -> tuple[np.ndarray, np.ndarray]:
     return E[:6, :6], E[:6, 6:]
 
 
+def np_steady_torque(vx: float, kappa: float, p: dict) -> float:
+    """Assist torque holding the linear model in steady cornering (r = v kappa, no driver):
+    solve dvy/dt = dr/dt = domega/dt = 0 for (vy, theta, T) with omega = 0 and
+    e_psi = -vy/v (so that de_y/dt = 0)."""
+    v = max(vx, p["vx_min"])
+    A, Bw = np_continuous(vx, p)
+    r = v * kappa
+    # unknowns q = (vy, theta, T); x = [vy, r, e_y, e_psi, theta, omega]
+    M = np.zeros((3, 3))
+    rhs = np.zeros(3)
+    for row, i in enumerate((0, 1, 5)):
+        M[row, 0] = A[i, 0] - A[i, 3] / v
+        M[row, 1] = A[i, 4]
+        M[row, 2] = Bw[i, 0]
+        rhs[row] = -(A[i, 1] * r + Bw[i, 2] * kappa)
+    return float(np.linalg.solve(M, rhs)[2])
+
+
 def np_least_squares(x0, kap, T_d, T_prev, vx, p, w):
     """The horizon cost as ||M U - b||^2 (independent dense condensing by simulation)."""
     Ad, Bd = np_discrete(vx, p)
@@ -66,8 +84,9 @@ def np_least_squares(x0, kap, T_d, T_prev, vx, p, w):
         off[3] = -v * kbar
         rows_M.append(sw[:, None] * Gam[sel])
         rows_b.append(-sw * (c[sel] + off))
+    T_ff = [np_steady_torque(vx, 0.5 * (kap[k] + kap[k + 1]), p) for k in range(N)]
     rows_M.append(np.sqrt(w["w_T"]) * np.eye(N))
-    rows_b.append(np.zeros(N))
+    rows_b.append(np.sqrt(w["w_T"]) * np.array(T_ff))
     D = np.eye(N) - np.eye(N, k=-1)
     e0 = np.zeros(N)
     e0[0] = T_prev
@@ -108,6 +127,7 @@ def _qp_case(ref: ControllerReference, u: dict, T_prev: float) -> tuple[np.ndarr
     lay = step.StateLayout(N)
     ref.initialize(u)
     ref.s[lay.index("T_prev")] = T_prev
+    ref.s[lay.index("losa_prev")] = 1.0
     kap = [u["kappa"]] + [u[f"kappa_preview_{k}"] for k in range(1, N + 1)]
     x0 = [u[n] for n in prediction_model.STATE_NAMES]
     w = {k: ref.p[step.PARAM_NAMES.index(k)] for k in step.PARAM_NAMES}
@@ -136,16 +156,27 @@ def test_unconstrained_solution_equals_dense_least_squares(fns, case) -> None:
     assert y["mpc_status"] == 0 and ref.last_qp["stats"]["success"]
     np.testing.assert_allclose(U, U_ref, rtol=0, atol=1e-6)
     assert y["T_mpc"] == pytest.approx(U_ref[0], abs=1e-6)
-    # theta_ref = predicted theta one MPC step ahead, from the independent model
+    # theta_ref = theta one MPC step ahead under the plan the MPC makes without the driver
+    M0, b0 = _qp_case(ref, {**u, "T_driver": 0.0}, T_prev=0.3)
+    U0 = np.clip(np.linalg.lstsq(M0, b0, rcond=None)[0], -15, 15)
     Ad, Bd = np_discrete(u["vx"], P.model)
     x1 = Ad @ [u[n] for n in prediction_model.STATE_NAMES] + Bd @ [
-        U_ref[0], u["T_driver"], 0.5 * (u["kappa"] + u["kappa_preview_1"])]
+        U0[0], 0.0, 0.5 * (u["kappa"] + u["kappa_preview_1"])]
     assert y["theta_ref"] == pytest.approx(x1[4], abs=1e-8)
+
+
+@pytest.mark.parametrize("vx,kappa", [(20.0, 1 / 500), (10.0, -1 / 100), (35.0, 1 / 1000)])
+def test_feedforward_torque_is_the_models_steady_state(vx, kappa) -> None:
+    p = {k: ca.SX.sym(k) for k in MODEL_KEYS}
+    f = ca.Function("f", list(p.values()), [step.feedforward_torque(p, vx, kappa)])
+    assert float(f(*P.model.values())) == pytest.approx(np_steady_torque(vx, kappa, P.model),
+                                                        rel=1e-10)
 
 
 def test_torque_bound_active_matches_bounded_least_squares(fns) -> None:
     ref = ControllerReference(functions=fns)
     ref.set_parameter("dT_max", 1e4)
+    ref.set_parameter("w_T", 0.002)  # a stiff MPC, so that the optimum is beyond the bound
     u = inputs(e_y=-1.2, e_psi=-0.05, vx=20.0, kappa=1 / 150)
     M, b = _qp_case(ref, u, T_prev=0.0)
     T_max = P.tunable["T_max"]
@@ -162,6 +193,7 @@ def test_torque_bound_active_matches_bounded_least_squares(fns) -> None:
 
 def test_rate_bound_limits_first_move(fns) -> None:
     ref = ControllerReference(functions=fns)
+    ref.set_parameter("w_T", 0.002)
     u = inputs(e_y=-0.8, vx=20.0)
     ref.initialize(u)
     T_prev = 0.0
@@ -179,6 +211,7 @@ def test_rate_bound_limits_first_move(fns) -> None:
 def test_iteration_limit_failure_uses_shifted_plan_then_ramps(fns) -> None:
     """Forced failure: the same QP with qrqp limited to 1 iteration cannot meet active bounds."""
     ok = ControllerReference(functions=fns)
+    ok.set_parameter("w_T", 0.002)
     u0 = inputs(e_y=0.3, vx=20.0, kappa=1 / 300)
     ok.initialize(u0)
     for _ in range(30):
@@ -215,6 +248,7 @@ def test_iteration_limit_failure_uses_shifted_plan_then_ramps(fns) -> None:
 def test_infeasible_bounds_are_a_failure_not_nan(fns) -> None:
     """T_max retuned below |T_prev| with no rate allowance: no feasible first move."""
     ref = ControllerReference(functions=fns)
+    ref.set_parameter("w_T", 0.002)
     u = inputs(e_y=0.4, vx=20.0)
     ref.initialize(u)
     for _ in range(20):
@@ -235,8 +269,7 @@ def test_post_treats_nan_solution_as_failure(fns) -> None:
     ref.step(u, DT)
     uv = np.array([u[n] for n in ref.input_names])
     nan = np.full(N, np.nan)
-    res = fns.post(u=uv, dt=DT, p=ref.p, s=ref.s, aux=np.zeros(N + 1), U=nan, lam_x=nan,
-                   lam_a=nan, qp_ok=1.0)
+    res = fns.post(u=uv, dt=DT, p=ref.p, s=ref.s, aux=np.zeros(1), U=nan, qp_ok=1.0)
     y = np.array(res["y"]).ravel()
     s_next = np.array(res["s_next"]).ravel()
     assert np.all(np.isfinite(y)) and np.all(np.isfinite(s_next))

@@ -30,7 +30,7 @@ typedef struct {
     double u[CTRL_NU], p[CTRL_NP], y[CTRL_NY], dt;
     /* QP data from pre, solution from qp */
     double h[CTRL_N * CTRL_N], g[CTRL_N], lba[CTRL_N], uba[CTRL_N], lbx[CTRL_N], ubx[CTRL_N];
-    double x0[CTRL_N], lam_x0[CTRL_N], lam_a0[CTRL_N], aux[CTRL_NAUX];
+    double x0[CTRL_N], aux[CTRL_NAUX];
     double U[CTRL_N], cost, lam_a[CTRL_N], lam_x[CTRL_N], qp_ok;
     /* CasADi workspace */
     const casadi_real *arg[CTRL_SZ_ARG];
@@ -106,20 +106,20 @@ int scmil_model_do_step(ScmilContext *ctx, double t, double h) {
     gather(ctx, st);
     st->dt = h;
 
-    /* pre(u, dt, p, s) -> h, g, lba, uba, lbx, ubx, x0, lam_x0, lam_a0, aux */
+    /* pre(u, dt, p, s) -> h, g, lba, uba, lbx, ubx, x0, aux */
     st->arg[0] = st->u; st->arg[1] = &st->dt; st->arg[2] = st->p; st->arg[3] = st->s;
     st->res[0] = st->h; st->res[1] = st->g; st->res[2] = st->lba; st->res[3] = st->uba;
-    st->res[4] = st->lbx; st->res[5] = st->ubx; st->res[6] = st->x0; st->res[7] = st->lam_x0;
-    st->res[8] = st->lam_a0; st->res[9] = st->aux;
+    st->res[4] = st->lbx; st->res[5] = st->ubx; st->res[6] = st->x0; st->res[7] = st->aux;
     if (scmil_ctrl_pre(st->arg, st->res, st->iw, st->w, 0) != 0) {
         scmil_log_error(ctx, "SharedController: generated pre function failed at t = %g", t);
         return 1;
     }
 
-    /* qp(h, g, a, lba, uba, lbx, ubx, x0, lam_x0, lam_a0, q, p) -> x, cost, lam_a, lam_x */
+    /* qp(h, g, a, lba, uba, lbx, ubx, x0, lam_x0, lam_a0, q, p) -> x, cost, lam_a, lam_x;
+     * primal warm start only (NULL multipliers = empty initial active set), see step.py */
     st->arg[0] = st->h; st->arg[1] = st->g; st->arg[2] = CTRL_A_NZ; st->arg[3] = st->lba;
     st->arg[4] = st->uba; st->arg[5] = st->lbx; st->arg[6] = st->ubx; st->arg[7] = st->x0;
-    st->arg[8] = st->lam_x0; st->arg[9] = st->lam_a0; st->arg[10] = 0; st->arg[11] = 0;
+    st->arg[8] = 0; st->arg[9] = 0; st->arg[10] = 0; st->arg[11] = 0;
     st->res[0] = st->U; st->res[1] = &st->cost; st->res[2] = st->lam_a; st->res[3] = st->lam_x;
     scmil_ctrl_qp_iterations = 0;
     c_qp0 = cpu_s();
@@ -129,10 +129,9 @@ int scmil_model_do_step(ScmilContext *ctx, double t, double h) {
     c_qp1 = cpu_s();
     st->qp_ok = (rc == 0) ? 1.0 : 0.0;
 
-    /* post(u, dt, p, s, aux, U, lam_x, lam_a, qp_ok) -> y, s_next */
+    /* post(u, dt, p, s, aux, U, qp_ok) -> y, s_next */
     st->arg[0] = st->u; st->arg[1] = &st->dt; st->arg[2] = st->p; st->arg[3] = st->s;
-    st->arg[4] = st->aux; st->arg[5] = st->U; st->arg[6] = st->lam_x; st->arg[7] = st->lam_a;
-    st->arg[8] = &st->qp_ok;
+    st->arg[4] = st->aux; st->arg[5] = st->U; st->arg[6] = &st->qp_ok;
     st->res[0] = st->y; st->res[1] = st->s_next;
     if (scmil_ctrl_post(st->arg, st->res, st->iw, st->w, 0) != 0) {
         scmil_log_error(ctx, "SharedController: generated post function failed at t = %g", t);
