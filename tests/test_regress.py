@@ -182,3 +182,23 @@ def test_malformed_tolerances(tmp_path: Path, body: str, message: str) -> None:
     with pytest.raises(regress.RegressError, match=None) as info:
         load_tolerances(p)
     assert message in str(info.value) and str(p) in str(info.value)
+
+
+def test_scenario_folder_without_timeseries(setup: tuple[Path, Path],
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    results, bases = setup
+    (results / STEM / "timeseries.csv").unlink()
+    assert regress.main([str(results), "--baselines", str(bases)]) == 2
+    assert f"{STEM}: missing timeseries.csv" in capsys.readouterr().err
+
+
+def test_regress_junit_output_validates(setup: tuple[Path, Path], tmp_path: Path) -> None:
+    from reports.junit import validate_junit
+
+    results, bases = setup
+    _edit(results, lambda s: s.update(e_y=s["e_y"] + 0.2))
+    junit = tmp_path / "regress.xml"
+    assert regress.main([str(results), "--baselines", str(bases), "--junit", str(junit)]) == 1
+    validate_junit(junit)
+    text = junit.read_text(encoding="utf-8")
+    assert text.count("<failure") == 1 and 'name="e_y"' in text
