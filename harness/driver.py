@@ -74,8 +74,9 @@ class DriverParams:
       capability and above the 5 N·m the paper's driver needed in the low-risk overtaking.
     - ``lc_duration`` 5 s: typical lane-change durations 4-8 s (e.g. Toledo & Zohar 2007).
     - ``letgo_time`` 0.15 s: opening the grip is fast but not instantaneous.
-    - release after ``release_time`` 0.4 s of ``release_torque`` 6 N·m opposition: the paper's
-      driver "releases the steering wheel" when the automation resists in the high-risk case.
+    - release after ``release_time`` 0.4 s of ``release_torque`` 8 N·m opposition: the paper's
+      driver releases the steering wheel when the automation resists in the high-risk case,
+      with the assist torque near 10 N·m.
     - ``ratio``, ``wheelbase``, ``k_us``, ``k_align``: the driver's internal model of the car
       (from the nominal vehicle/steering parameters; a human learns them): ratio 15, wheelbase
       lf + lr = 2.68 m, understeer gradient m/L*(lr/Cf - lf/Cr) = 0.0018 rad/(m/s^2),
@@ -87,7 +88,7 @@ class DriverParams:
     B_arm: float = 1.5
     T_max: float = 10.0
     lc_duration: float = 5.0
-    release_torque: float = 6.0
+    release_torque: float = 8.0
     release_time: float = 0.4
     release_hold: float = 2.0
     regrip_time: float = 0.5

@@ -1,0 +1,107 @@
+"""Metrics from synthetic time series whose answers are known by construction."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from harness.metrics import compute_metrics, event_times, json_safe
+
+DT = 0.01
+
+
+def _series(t_end: float = 10.0) -> dict[str, np.ndarray]:
+    t = np.round(np.arange(0.0, t_end + DT / 2, DT), 10)
+    z = np.zeros_like(t)
+    return {"time": t, "intention": z.copy(), "released": z.copy(), "LoSA": np.ones_like(t),
+            "LoHA": z.copy(), "e_y": z.copy(), "ay": z.copy(), "T_driver": z.copy(),
+            "T_assist": z.copy(), "mpc_status": z.copy(), "clearance_left": z + 5.0}
+
+
+def test_low_risk_shape_step_rise_and_final_values() -> None:
+    s = _series()
+    t = s["time"]
+    s["intention"][t >= 2.0] = 1.0
+    # LoSA: 1 until 2.5, ramps to 0.5 by 3.0, holds 0.5 until 3.8 (0.8 s step), small bump of
+    # +0.03 at 3.5, ramps to 0 by 4.3
+    losa = np.interp(t, [0, 2.5, 3.0, 3.8, 4.3, 10], [1, 1, 0.5, 0.5, 0.0, 0.0])
+    losa[(t >= 3.4) & (t < 3.5)] = 0.53
+    s["LoSA"] = losa
+    s["e_y"] = np.interp(t, [0, 2, 7, 10], [0, 0, 3.5, 3.6])
+    s["ay"] = np.sin(t) * 2.0
+    s["ay"][500] = -2.5
+    s["T_driver"] = np.interp(t, [0, 2, 3, 10], [0, 0, -4.5, 0])
+    m = compute_metrics(s, lane_width=3.5)
+    assert m["t_intention"] == pytest.approx(2.0)
+    assert m["losa_initial"] == 1.0
+    assert m["losa_final"] == 0.0
+    assert m["losa_max_rise"] == pytest.approx(0.03)
+    # 0.3 <= LoSA <= 0.7 from 2.8 (0.7 on the first ramp) to 4.0 (0.3 on the second)
+    lo, hi = 2.5 + 0.5 * (1 - 0.7) / 0.5, 3.8 + 0.5 * (0.5 - 0.3) / 0.5
+    assert m["losa_mid_duration"] == pytest.approx(hi - lo, abs=2 * DT)
+    assert m["ay_abs_max"] == pytest.approx(2.5)
+    assert m["t_driver_abs_max"] == pytest.approx(4.5)
+    assert m["left_lane_offset_final"] == pytest.approx(0.1)
+    assert m["e_y_abs_final"] == pytest.approx(3.6)
+    assert math.isnan(m["recovery_time_0p3"])  # no release: not applicable
+    assert m["mpc_failed_steps"] == 0.0
+
+
+def test_high_risk_rise_release_recovery_and_failures() -> None:
+    s = _series()
+    t = s["time"]
+    s["intention"][(t >= 1.0) & (t < 2.5)] = 1.0
+    s["released"][(t >= 2.5) & (t < 6.0)] = 1.0
+    s["LoHA"] = np.interp(t, [0, 1.2, 2.0, 10], [0, 0, 1, 1])  # 0.7 at 1.76 s
+    s["e_y"] = np.interp(t, [0, 1, 2.5, 4.0, 4.2, 10], [0, 0, 0.8, 0.25, -0.35, 0.0])
+    s["mpc_status"][[300, 301, 700]] = [1, 2, 1]
+    s["clearance_left"] = np.interp(t, [0, 3, 10], [5, 0.4, 9])
+    m = compute_metrics(s)
+    ev = event_times(s)
+    assert ev["t_release"] == pytest.approx(2.5)
+    assert math.isnan(ev["t_return"])  # the fall of intention at the release is no return
+    assert m["loha_rise_time"] == pytest.approx(0.76, abs=DT)
+    # |e_y| >= 0.3 last at the sample before e_y crosses -0.3 on the way back (t ~ 4.66)
+    t_last = 4.2 + (0.35 - 0.3) / 0.35 * 5.8
+    assert m["recovery_time_0p3"] == pytest.approx(t_last - 2.5, abs=DT)
+    assert m["mpc_failed_steps"] == 3.0
+    assert m["min_clearance_left"] == pytest.approx(0.4)
+
+
+def test_never_reached_is_inf_and_json_safe() -> None:
+    s = _series()
+    s["intention"][s["time"] >= 1.0] = 1.0
+    s["released"][s["time"] >= 5.0] = 1.0
+    s["e_y"][:] = 0.5  # never recovers
+    m = compute_metrics(s)
+    assert m["loha_rise_time"] == math.inf
+    assert m["recovery_time_0p3"] == math.inf
+    js = json_safe(m)
+    assert js["loha_rise_time"] is None and js["losa_min"] == 1.0
+
+
+def test_return_window() -> None:
+    s = _series(20.0)
+    t = s["time"]
+    s["intention"][(t >= 2.0) & (t < 12.0)] = 1.0
+    s["LoSA"] = np.interp(t, [0, 3, 5, 12.5, 12.8, 20], [1, 1, 0, 0, 1, 1])
+    s["ay"] = np.where(t < 12.0, 2.8, 0.9)
+    s["e_y"] = np.interp(t, [0, 2, 7, 12, 17, 20], [0, 0, 3.5, 3.5, 0.0, 0.05])
+    m = compute_metrics(s, window="return")
+    assert m["window_start"] == pytest.approx(12.0)
+    assert m["losa_initial"] == 0.0  # just before the return
+    assert m["losa_final"] == 1.0
+    assert m["ay_abs_max"] == pytest.approx(0.9)  # the lane change's 2.8 is outside
+    # 0.2 < LoSA < 0.8 on the 0.3 s ramp: 60 % of it
+    assert m["losa_transition_duration"] == pytest.approx(0.18, abs=DT)
+    assert m["e_y_abs_final"] == pytest.approx(0.05)
+
+
+def test_settled_window_and_unknown_window() -> None:
+    s = _series()
+    s["e_y"] = np.where(s["time"] < 4.0, 0.4, 0.05)
+    assert compute_metrics(s, settle_time=4.0)["e_y_abs_max_settled"] == pytest.approx(0.05)
+    with pytest.raises(ValueError, match="unknown metrics window"):
+        compute_metrics(s, window="middle")

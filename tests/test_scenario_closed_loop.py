@@ -1,0 +1,140 @@
+"""The paper's Figure 4 scenarios in closed loop (Vehicle, Steering, SharedController FMUs with
+the road, traffic, risk, speed and driver units): every acceptance criterion of issue 4 is
+measured from the recorded time series and judged against reports/requirements.toml.
+
+Nothing here is scripted: the driver model decides when to steer and when to let go, the
+controller FMU decides the authority, and the metrics are read off the recorded signals.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from harness.run import RunResult, main, run_scenario
+from harness.scenario import load_scenario
+
+SCENARIOS = ("overtake_high_risk", "overtake_low_risk", "overtake_return", "lane_keep_curve")
+#: robustness grid: vehicle mass x tyre cornering stiffness (both axles), the corners of
+#: +-10 % and +-20 %
+CORNERS = [(1.1, 1.2), (1.1, 0.8), (0.9, 1.2), (0.9, 0.8)]
+
+
+@pytest.fixture(scope="module")
+def nominal(built_fmus) -> dict[str, RunResult]:
+    return {s: run_scenario(load_scenario(s), None, built_fmus) for s in SCENARIOS}
+
+
+def _report(r: RunResult) -> str:
+    return "; ".join(f"{v.id} {v.metric}={v.measured} ({v.reason})" for v in r.verdicts
+                     if not v.passed) or "all met"
+
+
+@pytest.mark.parametrize("stem", SCENARIOS)
+def test_every_requirement_is_met(nominal: dict[str, RunResult], stem: str) -> None:
+    r = nominal[stem]
+    assert r.error is None
+    assert len(r.verdicts) == len(load_scenario(stem).requirements) > 0
+    assert r.passed, _report(r)
+
+
+def test_s1_high_risk_shape(nominal: dict[str, RunResult]) -> None:
+    m = nominal["overtake_high_risk"].metrics
+    s = nominal["overtake_high_risk"].series
+    # the sequence of the paper: intention, LoHA up, driver lets go, car back in its lane
+    assert m["t_intention"] < m["t_release"] < m["t_intention"] + 3.0
+    assert m["losa_min"] >= 0.9 and m["loha_max"] == pytest.approx(1.0, abs=0.01)
+    assert 8.0 <= m["t_assist_abs_max"] <= 15.0
+    assert m["min_clearance_left"] > 0.0 and max(s["collision"]) == 0.0
+    # the left-lane vehicle really was a risk: TTC below 3 s during the intention
+    during = (s["time"] >= m["t_intention"]) & (s["time"] <= m["t_release"])
+    assert max(s["ttc_left"][during]) < 3.0
+    assert abs(s["e_y"][-1]) < 0.3
+
+
+def test_s2_authority_goes_to_the_driver_and_the_car_changes_lane(nominal) -> None:
+    m = nominal["overtake_low_risk"].metrics
+    s = nominal["overtake_low_risk"].series
+    assert m["losa_initial"] >= 0.95 and m["losa_final"] <= 0.05
+    assert m["losa_mid_duration"] >= 0.3 and m["losa_max_rise"] <= 0.05
+    assert m["t_driver_abs_max"] <= 6.0 and m["ay_abs_max"] <= 3.0
+    assert m["left_lane_offset_final"] <= 0.3
+    assert min(s["ttc_left"]) > 6.0  # no one in the left lane: low risk throughout
+    assert math.isnan(m["t_release"])  # the driver never had to let go
+
+
+def test_s3_return_has_no_intermediate_step(nominal) -> None:
+    m = nominal["overtake_return"].metrics
+    assert m["window_start"] == pytest.approx(m["t_return"])
+    assert m["losa_initial"] <= 0.05 and m["losa_final"] >= 0.95
+    assert m["losa_transition_duration"] <= 1.0
+    assert m["ay_abs_max"] <= 2.5 and m["e_y_abs_final"] < 0.2
+
+
+@pytest.mark.parametrize("stem", ["overtake_high_risk", "overtake_low_risk", "overtake_return"])
+@pytest.mark.parametrize(("mass", "stiffness"), CORNERS)
+def test_verdicts_hold_over_the_robustness_grid(built_fmus, stem: str, mass: float,
+                                                stiffness: float) -> None:
+    sc = load_scenario(stem).with_plant_scales(
+        {"Vehicle": {"m": mass, "Cf": stiffness, "Cr": stiffness}})
+    r = run_scenario(sc, None, built_fmus)
+    assert r.error is None
+    assert r.passed, f"m x{mass}, C x{stiffness}: {_report(r)}"
+
+
+def test_scmil_run_writes_results_and_the_baseline(built_fmus, tmp_path: Path) -> None:
+    status = main(["overtake_low_risk", "overtake_low_risk_manual", "--out", str(tmp_path),
+                   "--no-progress"])
+    assert status == 0
+    d = tmp_path / "overtake_low_risk"
+    for name in ("timeseries.csv", "metrics.json", "run.json", "figure4.png"):
+        assert (d / name).is_file(), name
+    doc = json.loads((d / "metrics.json").read_text())
+    assert doc["scenario"] == "overtake_low_risk" and doc["passed"] is True
+    assert {v["id"] for v in doc["verdicts"]} == set(load_scenario("overtake_low_risk")
+                                                     .requirements)
+    base = doc["baseline"]
+    assert base["scenario"] == "overtake_low_risk_manual"
+    # controller off: no assist at all, the driver does the whole lane change alone
+    assert base["metrics"]["t_assist_abs_max"] == 0.0
+    assert base["metrics"]["left_lane_offset_final"] < 0.3
+    run = json.loads((d / "run.json").read_text())
+    assert len(run["scenario"]["sha256"]) == 64
+    assert set(run["fmus"]) == {"Vehicle", "Steering", "SharedController"}
+    assert all(len(f["sha256"]) == 64 and f["guid"] for f in run["fmus"].values())
+    assert run["parameters"]["SharedController"]["w_T"] == 0.7
+    assert "commit" in run["git"] and "dirty" in run["git"] and run["completed"] is True
+    header = (d / "timeseries.csv").read_text().split("\n", 1)[0].split(",")
+    for col in ("time", "x", "y", "psi", "vx", "vy", "r", "ax", "ay", "Fyf", "Fx", "theta",
+                "omega", "delta", "T_driver", "T_assist", "e_y", "e_psi", "kappa", "ttc_left",
+                "LoHA", "LoSA", "T_mpc", "T_loha", "theta_ref", "mpc_status",
+                "mpc_iterations", "intention", "released", "lead_s"):
+        assert col in header, col
+
+
+def test_scmil_run_fails_when_a_requirement_fails(built_fmus, tmp_path: Path) -> None:
+    # S2 with a tiny conflict weight: the MPC cancels the driver's torque as a measured
+    # disturbance, the lane change never happens, S2's requirements fail
+    text = load_scenario("overtake_low_risk").path.read_text()
+    assert "w_T = 0.7" in text
+    text = text.replace("w_T = 0.7", "w_T = 0.002")
+    path = tmp_path / "overtake_low_risk.toml"
+    path.write_text(text)
+    out = tmp_path / "out"
+    assert main([str(path), "--out", str(out), "--no-progress", "--no-figure"]) == 1
+    doc = json.loads((out / "overtake_low_risk" / "metrics.json").read_text())
+    assert doc["passed"] is False
+    failed = {v["id"] for v in doc["verdicts"] if not v["passed"]}
+    assert "S2-END-LANE" in failed
+
+
+def test_scmil_run_refuses_a_bad_scenario(tmp_path: Path, capsys) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[scenario]\nduration = 1.0\n[road]\n[[road.segment]]\nlength = 10.0\n"
+                   "[ego]\nspeed = 20.0\n[plant.Vehicle]\nmass_kg = 1.0\n")
+    assert main([str(bad), "--out", str(tmp_path), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "plant.Vehicle.mass_kg" in err and "unknown parameter" in err
