@@ -1,0 +1,83 @@
+"""The arbitration inside the controller step: de_y/dt filter, LoSA rate limits, transitions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controller import step
+from controller.params import load_params
+from controller.reference import ControllerReference
+
+P = load_params()
+DT = P.Ts_ctrl
+DOWN, UP = P.tunable["losa_rate_down"], P.tunable["losa_rate_up"]
+
+
+@pytest.fixture(scope="module")
+def ref_fn():
+    from controller import fuzzy
+
+    return step.build(P, fuzzy.load_arbitration())
+
+
+def _u(e_y: float, T: float, ttc: float = 50.0) -> dict:
+    u = {n: 0.0 for n in step.input_names(P.N)}
+    u.update(e_y=e_y, vx=20.0, T_driver=T, ttc_left=ttc)
+    return u
+
+
+def _run(ref_fn, e_y_of_t, T_of_t, t_end: float, ttc: float = 50.0):
+    ref = ControllerReference(functions=ref_fn)
+    ref.initialize(_u(e_y_of_t(0.0), T_of_t(0.0), ttc))
+    out = []
+    for k in range(1, int(round(t_end / DT)) + 1):
+        t = k * DT
+        y = ref.step(_u(e_y_of_t(t), T_of_t(t), ttc), DT)
+        out.append((t, y))
+    return out
+
+
+def test_dey_filter_converges_to_the_slope(ref_fn) -> None:
+    out = _run(ref_fn, lambda t: 0.4 * t, lambda t: 0.0, 1.0)
+    tau = P.tunable["dey_tau"]
+    # first-order filter of a constant difference 0.4: after n steps 0.4 (1 - (tau/(tau+dt))^n)
+    for n in (1, 5, 20, 100):
+        expected = 0.4 * (1 - (tau / (tau + DT)) ** n)
+        assert out[n - 1][1]["de_y_dt"] == pytest.approx(expected, rel=1e-9)
+
+
+def test_leaving_the_lane_goes_through_the_transition_step(ref_fn) -> None:
+    """Low risk, driver torque, moving away at 0.5 m/s: A -> T -> M, each change rate-limited."""
+    out = _run(ref_fn, lambda t: 0.5 * max(t - 0.5, 0.0), lambda t: 3.0, 4.0)
+    losa = np.array([y["LoSA"] for _, y in out])
+    t = np.array([tt for tt, _ in out])
+    assert losa[0] == pytest.approx(1.0) and losa[-1] == pytest.approx(0.0)
+    assert np.all(np.diff(losa) <= 1e-12)  # monotone down
+    assert np.diff(losa).min() >= -DOWN * DT - 1e-12  # never faster than the down rate
+    mid = (losa >= 0.3) & (losa <= 0.7)
+    assert mid.sum() * DT >= 0.3  # the visible intermediate step of design.md / S2
+    # it starts only once the car moves away (Low, steady, torque is still A)
+    assert np.all(losa[t <= 0.5 + 1e-9] == pytest.approx(1.0))
+
+
+def test_return_rises_fast_without_a_step(ref_fn) -> None:
+    """Manual in the left lane, driver steers back: LoSA rises to 1 within ~1/UP seconds."""
+    e_y = lambda t: max(1.5 - 1.0 * t, 0.0)  # noqa: E731 - moving toward the reference
+    out = _run(ref_fn, e_y, lambda t: 2.0 if t < 1.5 else 0.0, 3.0)
+    losa = np.array([y["LoSA"] for _, y in out])
+    # starts manual (High e_y, torque), ends automated
+    assert losa[5] == pytest.approx(0.0, abs=1e-9) and losa[-1] == pytest.approx(1.0)
+    assert np.diff(losa).max() <= UP * DT + 1e-12
+    between = ((losa > 0.2) & (losa < 0.8)).sum() * DT
+    assert between <= 1.0  # S3: no intermediate step on the return
+    assert between <= 0.6 / UP + 2 * DT  # essentially one rate-limited ramp
+
+
+def test_high_risk_keeps_automation_and_raises_loha(ref_fn) -> None:
+    out = _run(ref_fn, lambda t: 0.6 * t, lambda t: 4.0, 1.5, ttc=1.0)
+    losa = np.array([y["LoSA"] for _, y in out])
+    loha = np.array([y["LoHA"] for _, y in out])
+    assert losa.min() == pytest.approx(1.0)
+    assert loha[-1] == pytest.approx(1.0)  # Med/High moving away with torque: H
+    assert loha.max() <= 1.0 and loha.min() >= 0.0
