@@ -395,7 +395,7 @@ def check_plants(paths: Mapping[str, Path], workdir: Path) -> Section:
             rows.append(_row(rid, text, err, PLANT_REL_TOL,
                              evidence=f"max |FMU − ref| / range, worst signal {which}"))
             images.append(Image.from_png(_overlay(
-                workdir / f"{rid}.png", text.split(" vs ")[0], fmu["time"], fmu, ref,
+                workdir / f"{rid}.png", text.split(" vs ")[0].rstrip(", "), fmu["time"], fmu, ref,
                 ["theta", "omega"]), f"{rid}: FMU (blue) over the reference (grey)"))
         except NotAvailable as exc:
             rows.append(_na(rid, text, str(exc)))

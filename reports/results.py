@@ -127,6 +127,9 @@ def load_scenario(folder: str | Path, catalogue: Mapping[str, Requirement] | Non
     ids += [i for i in ids_for_scenario(folder.name, cat) if i not in ids]
     verdicts = evaluate(ids, metrics, cat)
     notes = []
+    if run.get("completed") is False or run.get("error"):
+        notes.append(f"the run did not complete: {run.get('error') or 'no reason recorded'}; "
+                     "the verdicts judge the partial time series")
     by_id = {v.id: v for v in recorded}
     for v in verdicts:
         old = by_id.get(v.id)

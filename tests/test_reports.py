@@ -253,3 +253,13 @@ def test_timeseries_errors(tmp_path: Path) -> None:
         read_timeseries(p)
     with pytest.raises(TimeSeriesError, match="not found"):
         read_timeseries(tmp_path / "none.csv")
+
+
+def test_incomplete_run_is_noted(tmp_path: Path) -> None:
+    root = make_results(tmp_path / "r")
+    p = root / "overtake_low_risk" / "run.json"
+    data = json.loads(p.read_text())
+    data.update(completed=False, error="SimulationError: vehicle.vx not finite at t = 3.2 s")
+    p.write_text(json.dumps(data))
+    html = report.write_report(root, tmp_path / "o")["html"].read_text(encoding="utf-8")
+    assert "the run did not complete: SimulationError: vehicle.vx not finite" in html
