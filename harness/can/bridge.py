@@ -1,0 +1,498 @@
+"""The loop side of the CAN bridge: :class:`CanWheelUnit`, a harness unit talking to a wheel.
+
+Per step of the unit (default: the frames' cycle time, 10 ms):
+
+``update(t)`` -- reception. Every pending frame is read without blocking and checked in order
+(DLC, E2E CRC, alive counter; :class:`FrameMonitor`), per received frame ID. The outputs are
+the signals of the newest valid frame of each ID (``theta``, ``omega``, ``T_driver``, ...: every
+signal of the received frames of the DBC except CRC and counter) plus the supervision status.
+
+``step(t, h)`` -- transmission of one ``SCMIL_AssistCommand`` frame built from the inputs
+(``T_assist``, ``LoHA``, ``LoSA``) and the state:
+
+==========  =====================================================  ==========  ==============
+state       sent T_assist                                           Mode        DriverWarning
+==========  =====================================================  ==========  ==============
+STARTUP     0 (until every ID has K consecutive valid frames)       Off         0
+NORMAL      the command, limited to the DBC range (+-15 N.m)        from LoSA   0
+FAULT       previous value moved toward 0 by ramp_rate * h          FaultRamp   1
+RECOVERY    previous value moved toward the command by              from LoSA   1
+            recovery_rate * h; NORMAL once it has caught up
+==========  =====================================================  ==========  ==============
+
+Any detected error (timeout, stale counter, counter jump, CRC, DLC) on any ID enters FAULT at
+once; FAULT -> RECOVERY (and STARTUP -> RECOVERY) when every received ID has had
+``recovery_frames`` consecutive valid frames since its last error. Mode from LoSA: >= 0.998
+Automated, <= 0.002 Manual, else Shared. Errors are counted, kept in :attr:`CanWheelUnit.events`
+and logged (logger ``harness.can.bridge``) with time, frame ID and kind.
+
+The unit has no direct feedthrough: its received signals do not depend on its inputs, and the
+status outputs ``T_assist_sent``, ``can_mode``, ``driver_warning`` describe the last command
+frame sent (at the previous step).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time as _time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from enum import IntEnum
+from pathlib import Path
+
+import can
+
+from harness.can.codec import (
+    ASSIST_COMMAND,
+    COUNTER_MODULO,
+    DRIVER_TORQUE,
+    WHEEL_ANGLE,
+    CanDatabase,
+    FaultKind,
+    FrameError,
+    FrameSpec,
+    Mode,
+)
+from harness.can.config import BridgeConfig, CanConfigError, Supervision, load_config
+from harness.unit import Port, PythonUnit
+
+log = logging.getLogger(__name__)
+
+#: frames read per step at most (a flooding bus cannot stall the loop; the rest waits)
+MAX_FRAMES_PER_STEP = 1000
+#: events kept in memory at most (counters keep counting beyond)
+MAX_EVENTS = 10000
+_META = ("CRC", "AliveCounter")
+
+
+class BridgeState(IntEnum):
+    STARTUP = 0
+    NORMAL = 1
+    FAULT = 2
+    RECOVERY = 3
+
+
+@dataclass(frozen=True)
+class CanEvent:
+    """One detected error on a received frame ID."""
+
+    time: float
+    frame_id: int
+    frame: str
+    kind: FaultKind
+    detail: str
+
+    def __str__(self) -> str:
+        return (
+            f"t = {self.time:.3f} s, frame 0x{self.frame_id:03X} {self.frame}: "
+            f"{self.kind.label}: {self.detail}"
+        )
+
+
+class FrameMonitor:
+    """Supervision of one received frame ID: counter sequence, timeout, error counts."""
+
+    def __init__(self, spec: FrameSpec, sup: Supervision, t0: float = 0.0) -> None:
+        self.spec = spec
+        self.sup = sup
+        self.reset(t0)
+
+    def reset(self, t0: float) -> None:
+        self.counter: int | None = None  # None: not synchronised (start, after a timeout)
+        self.last_valid_t = t0
+        self.valid_run = 0
+        self.timed_out = False
+        self.values: dict[str, float] | None = None
+        self.counts = dict.fromkeys(
+            ("frames", "valid", "lost", *(k.label for k in FaultKind if k)), 0
+        )
+
+    @property
+    def healthy(self) -> bool:
+        return self.valid_run >= self.sup.recovery_frames
+
+    def _event(self, t: float, kind: FaultKind, detail: str) -> CanEvent:
+        self.counts[kind.label] += 1
+        self.valid_run = 0
+        return CanEvent(t, self.spec.frame_id, self.spec.name, kind, detail)
+
+    def on_error(self, t: float, kind: FaultKind, detail: str) -> CanEvent:
+        """A frame failed DLC / CRC: its content is not used."""
+        self.counts["frames"] += 1
+        return self._event(t, kind, detail)
+
+    def on_frame(self, t: float, counter: int, values: dict[str, float]) -> CanEvent | None:
+        """A frame with correct DLC and CRC; returns an event when its counter is wrong."""
+        self.counts["frames"] += 1
+        prev = self.counter
+        if prev is not None:
+            delta = (counter - prev) % COUNTER_MODULO
+            if delta == 0:
+                return self._event(t, FaultKind.STALE, f"alive counter {counter} repeated")
+            if delta > self.sup.max_counter_delta:
+                self.counts["lost"] += delta - 1
+                self.counter = counter  # resynchronise on the new sequence
+                return self._event(
+                    t,
+                    FaultKind.COUNTER_JUMP,
+                    f"alive counter {prev} -> {counter} (delta {delta} > "
+                    f"{self.sup.max_counter_delta})",
+                )
+            self.counts["lost"] += delta - 1
+        self.counter = counter
+        self.valid_run += 1
+        self.counts["valid"] += 1
+        self.last_valid_t = t
+        self.timed_out = False
+        self.values = values
+        return None
+
+    def check_timeout(self, t: float) -> CanEvent | None:
+        """Timeout once the newest valid frame is ``timeout_cycles`` cycles old (once per gap)."""
+        age = t - self.last_valid_t
+        if self.timed_out or age <= (self.sup.timeout_cycles - 0.5) * self.spec.cycle_time:
+            return None
+        self.timed_out = True
+        self.counter = None
+        return self._event(
+            t,
+            FaultKind.TIMEOUT,
+            f"no valid new frame for {age * 1000:.0f} ms "
+            f"({self.sup.timeout_cycles} x {self.spec.cycle_time * 1000:g} ms)",
+        )
+
+
+def mode_from_losa(losa: float) -> Mode:
+    if losa >= 0.998:
+        return Mode.AUTOMATED
+    if losa <= 0.002:
+        return Mode.MANUAL
+    return Mode.SHARED
+
+
+def _toward(x: float, target: float, step: float) -> float:
+    return target if abs(target - x) <= step else x + math.copysign(step, target - x)
+
+
+class CanWheelUnit(PythonUnit):
+    """A steering wheel / steering ECU on a CAN bus, as a harness unit.
+
+    Parameters
+    ----------
+    bus:
+        an open ``can.BusABC`` (not shut down by the unit); or ``None`` to open one from
+        ``bus_config`` / ``config`` (shut down in :meth:`terminate`).
+    config:
+        a :class:`~harness.can.config.BridgeConfig` (e.g. from ``load_config``); keyword
+        arguments given explicitly override it.
+    dbc:
+        DBC path or a loaded :class:`CanDatabase` (default ``harness/can/scmil.dbc``).
+    realtime:
+        pace every step to the wall clock (for real hardware); ``clock``/``sleep`` replaceable.
+    steering_ratio:
+        when given, an extra output ``delta = theta / steering_ratio`` (to drive a vehicle).
+    """
+
+    feedthrough = False
+
+    def __init__(
+        self,
+        bus: can.BusABC | None = None,
+        *,
+        config: BridgeConfig | None = None,
+        dbc: str | Path | CanDatabase | None = None,
+        supervision: Supervision | None = None,
+        step_size: float | None = None,
+        realtime: bool | None = None,
+        steering_ratio: float | None = None,
+        rx_frames: Sequence[str] = (WHEEL_ANGLE, DRIVER_TORQUE),
+        tx_frame: str = ASSIST_COMMAND,
+        name: str = "can",
+        clock: Callable[[], float] = _time.monotonic,
+        sleep: Callable[[float], None] = _time.sleep,
+    ) -> None:
+        cfg = config if config is not None else BridgeConfig()
+        dbc = dbc if dbc is not None else cfg.dbc
+        self.db = (
+            dbc
+            if isinstance(dbc, CanDatabase)
+            else (CanDatabase() if dbc is None else CanDatabase(dbc))
+        )
+        self.sup = supervision if supervision is not None else cfg.supervision
+        self.realtime = cfg.realtime if realtime is None else bool(realtime)
+        ratio = steering_ratio if steering_ratio is not None else cfg.steering_ratio
+        if ratio is not None and not (math.isfinite(ratio) and ratio > 0):
+            raise CanConfigError(f"steering_ratio must be a positive number, got {ratio!r}")
+        self.steering_ratio = ratio
+        self.rx_specs = [self.db[n] for n in rx_frames]
+        self.tx_spec = self.db[tx_frame]
+        tx_signals = {s.name for s in self.tx_spec.message.signals}
+        need = {"T_assist", "LoHA", "LoSA", "Mode", "DriverWarning", "FaultKind", "RxErrorCount"}
+        if not need <= tx_signals:
+            raise CanConfigError(
+                f"frame {tx_frame} of {self.db.path} lacks signals {sorted(need - tx_signals)}"
+            )
+        self.t_max = self.tx_spec.signal_range("T_assist")[1]
+        # ports: every received signal is an output, with the DBC's unit
+        rx_ports: list[Port] = []
+        self._rx_map: list[tuple[int, str]] = []  # (monitor index, signal) per received output
+        for i, spec in enumerate(self.rx_specs):
+            for s in spec.message.signals:
+                if s.name in _META:
+                    continue
+                if any(p.name == s.name for p in rx_ports):
+                    raise CanConfigError(f"signal {s.name} is received in two frames")
+                rx_ports.append(Port(s.name, s.unit or "", 0.0, s.comment or ""))
+                self._rx_map.append((i, s.name))
+        self.inputs = (
+            Port("T_assist", "N.m", 0.0, "assist torque command to send"),
+            Port("LoHA", "", 0.0, "level of haptic authority to send"),
+            Port("LoSA", "", 1.0, "level of shared authority to send"),
+        )
+        status = [
+            Port("can_state", "", 0.0, "0 startup, 1 normal, 2 fault, 3 recovery"),
+            Port("can_fault", "", 0.0, "1 while a CAN fault is active"),
+            Port("can_fault_kind", "", 0.0, "FaultKind of the latest error (0 none)"),
+            Port("can_rx_errors", "", 0.0, "errors detected on received frames, all IDs"),
+            Port("can_timeouts", ""),
+            Port("can_stale", ""),
+            Port("can_counter_jumps", ""),
+            Port("can_crc_errors", ""),
+            Port("can_dlc_errors", ""),
+            Port("can_lost_frames", "", 0.0, "frames missing in the alive-counter sequence"),
+            Port("can_rx_frames", "", 0.0, "valid frames received, all IDs"),
+            Port("can_tx_errors", "", 0.0, "command frames the bus refused to send"),
+            Port("can_mode", "", 0.0, "Mode of the last command frame sent"),
+            Port("T_assist_sent", "N.m", 0.0, "T_assist of the last command frame sent"),
+            Port("driver_warning", "", 0.0, "DriverWarning of the last command frame sent"),
+        ]
+        extra = [Port("delta", "rad", 0.0, "road-wheel angle theta / ratio")] if ratio else []
+        self.outputs = (*rx_ports, *extra, *status)
+        cycle = min(s.cycle_time for s in self.rx_specs)
+        self.step_size = step_size if step_size is not None else (cfg.step or cycle)
+        super().__init__(name)
+        self._bus_config = cfg.bus
+        self._owns_bus = bus is None
+        self.bus = bus
+        self._clock, self._sleep = clock, sleep
+        self.monitors = [FrameMonitor(s, self.sup) for s in self.rx_specs]
+        self._by_id = {
+            (s.frame_id, s.is_extended_id): m
+            for s, m in zip(self.rx_specs, self.monitors, strict=True)
+        }
+        self.events: list[CanEvent] = []
+        self._reset_state(0.0)
+
+    @classmethod
+    def from_config(cls, path: str | Path, **kwargs) -> CanWheelUnit:
+        """A unit whose bus, DBC and supervision come from a TOML file (``config.toml``)."""
+        return cls(config=load_config(path), **kwargs)
+
+    # -- life cycle -----------------------------------------------------------------------
+    def _reset_state(self, t0: float) -> None:
+        for m in self.monitors:
+            m.reset(t0)
+        self.events.clear()
+        self.state = BridgeState.STARTUP
+        self.fault_kind = FaultKind.NONE
+        self.warning = False
+        self.n_errors = 0
+        self.n_events_dropped = 0
+        self.tx_counter = 0
+        self.tx_errors = 0
+        self.t_sent = 0.0
+        self.mode_sent = Mode.OFF
+        self._t_rx: float | None = None
+        self._last_kind: dict[int, FaultKind] = {}
+        self._wall0: float | None = None
+        self.overruns = 0
+
+    def initialize(self, t0: float) -> None:
+        if self.bus is None:
+            filters = [
+                {
+                    "can_id": s.frame_id,
+                    "can_mask": 0x1FFFFFFF if s.is_extended_id else 0x7FF,
+                    "extended": s.is_extended_id,
+                }
+                for s in self.rx_specs
+            ]
+            self.bus = self._bus_config.open(can_filters=filters)
+        for _ in range(MAX_FRAMES_PER_STEP):  # frames queued before the run are stale
+            if self.bus.recv(timeout=0.0) is None:
+                break
+        self._reset_state(t0)
+        self._t0 = t0
+        self.update(t0)
+
+    def terminate(self) -> None:
+        if self.bus is None:
+            return
+        self._send_off()
+        if self._owns_bus:
+            self.bus.shutdown()
+            self.bus = None
+
+    def safe_state(self) -> None:
+        """Aborted run: one frame with zero torque, mode Off and the driver warning set."""
+        self.warning = True
+        self._send_off()
+
+    def _send_off(self) -> None:
+        if self.bus is None:
+            return
+        self.t_sent, self.mode_sent = 0.0, Mode.OFF
+        self._send(self.u["LoHA"], self.u["LoSA"])
+
+    # -- reception ------------------------------------------------------------------------
+    def _record(self, ev: CanEvent) -> None:
+        self.n_errors += 1
+        if len(self.events) < MAX_EVENTS:
+            self.events.append(ev)
+        else:
+            self.n_events_dropped += 1
+        self.fault_kind = ev.kind
+        if self._last_kind.get(ev.frame_id) != ev.kind:  # log each new kind of a run once
+            log.warning("CAN %s", ev)
+            self._last_kind[ev.frame_id] = ev.kind
+        else:
+            log.debug("CAN %s", ev)
+
+    def _receive(self, t: float) -> list[CanEvent]:
+        events: list[CanEvent] = []
+        by_id = self._by_id
+        for _ in range(MAX_FRAMES_PER_STEP):
+            msg = self.bus.recv(timeout=0.0)
+            if msg is None:
+                break
+            if msg.is_error_frame or msg.is_remote_frame:
+                continue
+            mon = by_id.get((msg.arbitration_id, msg.is_extended_id))
+            if mon is None:
+                continue  # not ours
+            try:
+                _, values, counter = self.db.decode(msg)
+            except FrameError as e:
+                events.append(mon.on_error(t, e.kind, e.detail))
+                continue
+            ev = mon.on_frame(t, counter, values)
+            if ev is not None:
+                events.append(ev)
+            else:
+                self._last_kind.pop(mon.spec.frame_id, None)
+        for mon in self.monitors:
+            ev = mon.check_timeout(t)
+            if ev is not None:
+                events.append(ev)
+        return events
+
+    def update(self, t: float) -> None:
+        if self.bus is None or t == self._t_rx:  # once per instant (phase 0 and 1 may both call)
+            return
+        self._t_rx = t
+        events = self._receive(t)
+        for ev in events:
+            self._record(ev)
+        if events:
+            if self.state != BridgeState.FAULT:
+                log.warning(
+                    "CAN fault at t = %.3f s: assist ramps to zero at %g N.m/s",
+                    t,
+                    self.sup.ramp_rate,
+                )
+            self.state = BridgeState.FAULT
+            self.warning = True
+        elif self.state in (BridgeState.FAULT, BridgeState.STARTUP) and all(
+            m.healthy for m in self.monitors
+        ):
+            if self.state == BridgeState.FAULT:
+                log.warning(
+                    "CAN recovered at t = %.3f s after %d valid frames per ID",
+                    t,
+                    self.sup.recovery_frames,
+                )
+            self.state = BridgeState.RECOVERY
+        y = self.y
+        for i, sig in self._rx_map:
+            vals = self.monitors[i].values
+            if vals is not None:
+                y[sig] = vals[sig]
+        if self.steering_ratio:
+            y["delta"] = y["theta"] / self.steering_ratio
+        self._write_status()
+
+    def _write_status(self) -> None:
+        y = self.y
+        c = {k: sum(m.counts[k] for m in self.monitors) for k in self.monitors[0].counts}
+        y["can_state"] = float(self.state)
+        y["can_fault"] = float(self.state == BridgeState.FAULT)
+        y["can_fault_kind"] = float(self.fault_kind)
+        y["can_rx_errors"] = float(self.n_errors)
+        y["can_timeouts"] = float(c["timeout"])
+        y["can_stale"] = float(c["stale"])
+        y["can_counter_jumps"] = float(c["counter_jump"])
+        y["can_crc_errors"] = float(c["crc"])
+        y["can_dlc_errors"] = float(c["dlc"])
+        y["can_lost_frames"] = float(c["lost"])
+        y["can_rx_frames"] = float(c["valid"])
+        y["can_tx_errors"] = float(self.tx_errors)
+        y["can_mode"] = float(self.mode_sent)
+        y["T_assist_sent"] = self.t_sent
+        y["driver_warning"] = float(self.warning)
+
+    # -- transmission ---------------------------------------------------------------------
+    def step(self, t: float, h: float) -> None:
+        u = self.u
+        cmd = min(max(u["T_assist"], -self.t_max), self.t_max)
+        st = self.state
+        if st == BridgeState.STARTUP:
+            self.t_sent, self.mode_sent = 0.0, Mode.OFF
+        elif st == BridgeState.NORMAL:
+            self.t_sent, self.mode_sent = cmd, mode_from_losa(u["LoSA"])
+        elif st == BridgeState.FAULT:
+            self.t_sent = _toward(self.t_sent, 0.0, self.sup.ramp_rate * h)
+            self.mode_sent = Mode.FAULT_RAMP
+        else:  # RECOVERY
+            self.t_sent = _toward(self.t_sent, cmd, self.sup.recovery_rate * h)
+            self.mode_sent = mode_from_losa(u["LoSA"])
+            if self.t_sent == cmd:
+                self.state = BridgeState.NORMAL
+                self.warning = False
+        self._send(u["LoHA"], u["LoSA"])
+        if self.realtime:
+            self._pace(t, h)
+
+    def _send(self, loha: float, losa: float) -> None:
+        values = {
+            "T_assist": self.t_sent,
+            "LoHA": min(max(loha, 0.0), 1.0),
+            "LoSA": min(max(losa, 0.0), 1.0),
+            "Mode": int(self.mode_sent),
+            "DriverWarning": int(self.warning),
+            "FaultKind": int(self.fault_kind) if self.warning else 0,
+            "RxErrorCount": min(self.n_errors, 255),
+        }
+        msg = self.db.encode(self.tx_spec.name, values, self.tx_counter)
+        self.tx_counter = (self.tx_counter + 1) % COUNTER_MODULO
+        try:
+            self.bus.send(msg, timeout=0.001)
+        except can.CanError as e:
+            self.tx_errors += 1
+            log.warning("CAN send of %s failed: %s", self.tx_spec.name, e)
+
+    def _pace(self, t: float, h: float) -> None:
+        """Sleep until the wall clock reaches simulated time ``t + h`` (real-time runs).
+
+        The wall clock is anchored at the first step; a step that ends late is counted in
+        :attr:`overruns` and not made up for by sleeping less later (no catch-up bursts).
+        """
+        now = self._clock()
+        if self._wall0 is None:
+            self._wall0 = now - (t - self._t0)
+        delay = self._wall0 + (t + h - self._t0) - now
+        if delay > 0:
+            self._sleep(delay)
+        else:
+            self.overruns += 1
+            self._wall0 -= delay  # re-anchor: the next step gets its full period
