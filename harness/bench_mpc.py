@@ -84,6 +84,42 @@ def _pct(x: np.ndarray) -> tuple[float, float, float]:
     return float(np.percentile(x, 50)), float(np.percentile(x, 99)), float(np.max(x))
 
 
+def direct_c_timing(qps: list[dict], N: int, repeats: int = 20) -> np.ndarray:
+    """Solve each QP ``repeats`` times with the generated qrqp compiled into a bare C program
+    (controller/bench/qp_bench.c, -O2 as in the FMU build); rows: min, median (s), iterations,
+    return code."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    from controller import codegen, step
+
+    cc = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+    if cc is None:
+        raise RuntimeError("bench mpc: no C compiler (cc/gcc/clang) for the direct timing")
+    A = step.rate_matrix(N)
+    with tempfile.TemporaryDirectory(prefix="scmil-qpbench-") as tmp:
+        d = Path(tmp)
+        codegen.generate(d)
+        exe = d / "qp_bench"
+        src = codegen.PACKAGE_DIR / "bench" / "qp_bench.c"
+        cmd = [cc, "-O2", "-std=c99", f"-I{d}", str(src), str(d / f"{codegen.GEN_NAME}.c"),
+               "-lm", "-o", str(exe)]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RuntimeError(f"bench mpc: compiling {src.name} failed:\n{proc.stderr}")
+        blob = [np.array([N, A.nnz(), len(qps)], float), np.array(A.nonzeros(), float)]
+        for q in qps:
+            blob.append(np.asarray(q["h"], float).ravel(order="F"))
+            blob += [np.asarray(q[k], float).ravel() for k in ("g", "lba", "uba", "lbx", "ubx",
+                                                                "x0")]
+        data = d / "qps.bin"
+        np.concatenate(blob).astype("<f8").tofile(data)
+        out = subprocess.run([str(exe), str(data), str(repeats)], capture_output=True, text=True,
+                             check=True).stdout
+    return np.array([[float(v) for v in line.split()] for line in out.splitlines()])
+
+
 def _general_solvers(N: int, A: np.ndarray):
     """The same QP for general-purpose solvers, H and g as parameters (built once)."""
     import casadi as ca
@@ -107,6 +143,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=25.0, help="simulated seconds (25)")
     ap.add_argument("--e-y0", type=float, default=0.0,
                     help="initial lateral offset, m (e.g. 1.0 makes the torque-rate bound active)")
+    ap.add_argument("--repeats", type=int, default=20,
+                    help="repeats per QP in the direct C timing (20)")
     ap.add_argument("--python-samples", type=int, default=300,
                     help="QPs solved from Python per general-purpose solver (300)")
     args = ap.parse_args(argv)
@@ -164,6 +202,12 @@ def main(argv: list[str] | None = None) -> int:
         dev = max(dev, abs(y["T_mpc"] - float(res["T_mpc"][i + 1])))
         qps.append(ref.last_qp["in"])
     print(f"Python reference replay: max |T_mpc(reference) - T_mpc(FMU)| = {dev:.2e} N.m")
+    direct = direct_c_timing(qps, P.N, args.repeats)
+    mins, meds = direct[:, 0] * 1e6, direct[:, 1] * 1e6
+    d50, d99, dmx = _pct(meds)
+    print(f"generated C qrqp timed directly (bare C loop, {args.repeats} repeats per QP, "
+          f"{len(direct)} QPs): per-QP median p50 {d50:.1f} us p99 {d99:.1f} us max {dmx:.1f} us;"
+          f" per-QP min max {mins.max():.1f} us; failures {int(np.sum(direct[:, 3] != 0))}")
     A = np.array(step.rate_matrix(P.N).full())
     ipopt, osqp = _general_solvers(P.N, A)
     pick = np.linspace(0, len(qps) - 1, min(args.python_samples, len(qps))).astype(int)
