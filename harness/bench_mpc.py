@@ -168,7 +168,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"closed loop: {args.duration:g} s at 20 m/s, R = 500 m, e_y(0) = {args.e_y0:g} m, "
           f"N = {P.N}, Ts = {P.Ts} s, "
           f"controller every {P.Ts_ctrl} s -> {n} MPC solves ({wall:.1f} s wall)")
-    print(f"  max |e_y| after 10 s: {np.abs(res['e_y'][res['time'] >= 10]).max():.4f} m, "
+    settle = min(10.0, 0.5 * args.duration)  # the curve is entered at ~5-8 s
+    print(f"  max |e_y| after {settle:g} s: "
+          f"{np.abs(res['e_y'][res['time'] >= settle]).max():.4f} m, "
           f"failed solves: {int(np.sum(res['mpc_status'][sel] != 0))}, "
           f"qrqp iterations: median {np.median(iters):g}, max {iters.max():g}")
     p50, p99, mx = _pct(solve)
