@@ -593,8 +593,8 @@ def check_determinism(paths: Mapping[str, Path], scenario: Path | None,
                                "that regression tolerances measure model changes, not noise.")
 
 
-def _scenario_series(path: Path, paths: Mapping[str, Path], duration: float | None
-                     ) -> dict[str, np.ndarray]:
+def _scenario_series(path: Path, paths: Mapping[str, Path], duration: float | None,
+                     plant_step: float | None = None) -> dict[str, np.ndarray]:
     try:
         from harness.run import simulate_scenario
         from harness.scenario import load_scenario
@@ -605,61 +605,102 @@ def _scenario_series(path: Path, paths: Mapping[str, Path], duration: float | No
         import dataclasses
 
         sc = dataclasses.replace(sc, duration=min(sc.duration, duration))
+    if plant_step is not None:
+        import dataclasses
+
+        sc = dataclasses.replace(sc, base_step=min(sc.base_step, plant_step),
+                                 rates={**sc.rates, "plant": plant_step})
     series, _, error, _ = simulate_scenario(sc, paths)
     if error:
         raise RuntimeError(f"run of {path.name} failed: {error}")
     return {k: np.asarray(v, dtype=float) for k, v in series.items()}
 
 
-def check_convergence(paths: Mapping[str, Path], workdir: Path) -> Section:
-    text_order = ("Plant co-simulation converges with the communication step: observed order "
-                  "(8 → 1 ms, against 0.25 ms)")
-    text_err = "Coupling error on y at the default 1 ms step (against 0.25 ms)"
+def check_convergence(paths: Mapping[str, Path], workdir: Path, scenario: Path | None = None,
+                      duration: float | None = None) -> Section:
+    rows: list[Row] = []
+    curves: list[tuple[str, list[float], list[float]]] = []
+    trace: list[tuple[str, str]] = []
+    # 1. the coupled plant alone, a wide range of steps
+    text_order = ("Plant co-simulation (Vehicle + Steering) converges with the communication "
+                  "step: observed order of the error in y (8 → 1 ms, against 0.25 ms)")
+    text_err = "Plant co-simulation: error on y at the default 1 ms step (against 0.25 ms)"
     try:
         if not {"Vehicle", "Steering"} <= set(paths):
             raise NotAvailable("plant FMUs not built")
-        t_end = 4.0
         steps = [8e-3, 4e-3, 2e-3, 1e-3]
-        ref = _plant_cosim(paths, 2.5e-4, t_end)
+        ref = _plant_cosim(paths, 2.5e-4, 4.0)
         errors = []
         for h in steps:
-            run = _plant_cosim(paths, h, t_end)
+            run = _plant_cosim(paths, h, 4.0)
             idx = np.rint(run["time"] / 2.5e-4).astype(int)
             errors.append(float(np.max(np.abs(run["y"] - ref["y"][idx]))))
         orders = [math.log2(errors[i] / errors[i + 1]) for i in range(len(errors) - 1)]
+        rows += [_row("CONV-ORDER", text_order, min(orders), CONV_MIN_ORDER, op=">=",
+                      evidence="orders " + ", ".join(f"{o:.2f}" for o in orders)),
+                 _row("CONV-ERROR-1MS", text_err, errors[-1], CONV_MAX_ERROR_1MS, unit="m")]
+        curves.append(("plant co-simulation: max |y(h) − y(0.25 ms)|", steps, errors))
+        trace += [(f"plant, h = {h * 1e3:g} ms", f"{e:.3g} m")
+                  for h, e in zip(steps, errors, strict=True)]
     except NotAvailable as exc:
-        return Section(anchor="convergence", title="Communication-step convergence",
-                       rows=[_na("CONV-ORDER", text_order, str(exc)),
-                             _na("CONV-ERROR-1MS", text_err, str(exc))])
+        rows += [_na("CONV-ORDER", text_order, str(exc)), _na("CONV-ERROR-1MS", text_err,
+                                                               str(exc))]
     except Exception as exc:
-        return Section(anchor="convergence", title="Communication-step convergence",
-                       rows=[_error("CONV-ORDER", text_order, exc),
-                             _error("CONV-ERROR-1MS", text_err, exc)])
-    import matplotlib
+        rows += [_error("CONV-ORDER", text_order, exc), _error("CONV-ERROR-1MS", text_err, exc)]
+    # 2. the closed loop: only the plant's step changes (controller, driver keep theirs)
+    name = scenario.stem if scenario else "scenario"
+    text_lorder = (f"Closed loop ({name}): observed order of the error in e_y with the plant "
+                   "step (2 → 0.5 ms, against 0.25 ms)")
+    text_lerr = (f"Closed loop ({name}): error on e_y at the 1 ms plant step, at most a tenth "
+                 "of the regression tube (1 cm)")
+    try:
+        if scenario is None:
+            raise NotAvailable("no scenario given")
+        steps = [2e-3, 1e-3, 5e-4]
+        ref = _scenario_series(scenario, paths, duration, plant_step=2.5e-4)
+        errors = []
+        for h in steps:
+            run = _scenario_series(scenario, paths, duration, plant_step=h)
+            if run["time"].shape != ref["time"].shape:
+                raise AssertionError("runs recorded different time grids")
+            errors.append(float(np.max(np.abs(run["e_y"] - ref["e_y"]))))
+        orders = [math.log2(errors[i] / errors[i + 1]) for i in range(len(errors) - 1)]
+        rows += [_row("CONV-LOOP-ORDER", text_lorder, min(orders), CONV_MIN_ORDER, op=">=",
+                      evidence="orders " + ", ".join(f"{o:.2f}" for o in orders)),
+                 _row("CONV-LOOP-1MS", text_lerr, errors[1], CONV_MAX_ERROR_1MS, unit="m")]
+        curves.append((f"closed loop {name}: max |e_y(h) − e_y(0.25 ms)|", steps, errors))
+        trace += [(f"closed loop, plant h = {h * 1e3:g} ms", f"{e:.3g} m")
+                  for h, e in zip(steps, errors, strict=True)]
+    except NotAvailable as exc:
+        rows += [_na("CONV-LOOP-ORDER", text_lorder, str(exc)),
+                 _na("CONV-LOOP-1MS", text_lerr, str(exc))]
+    except Exception as exc:
+        rows += [_error("CONV-LOOP-ORDER", text_lorder, exc),
+                 _error("CONV-LOOP-1MS", text_lerr, exc)]
+    images = []
+    if curves:
+        import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5, 3.4), constrained_layout=True)
-    ax.loglog(np.array(steps) * 1e3, errors, "o-", label="max |y(h) − y(0.25 ms)|")
-    ax.loglog(np.array(steps) * 1e3, errors[-1] * np.array(steps) / steps[-1], "--",
-              color="0.5", label="order 1")
-    ax.set_xlabel("communication step [ms]")
-    ax.set_ylabel("error in y [m]")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.savefig(workdir / "conv.png", dpi=80)
-    plt.close(fig)
-    rows = [_row("CONV-ORDER", text_order, min(orders), CONV_MIN_ORDER, op=">=",
-                 evidence="orders " + ", ".join(f"{o:.2f}" for o in orders)),
-            _row("CONV-ERROR-1MS", text_err, errors[-1], CONV_MAX_ERROR_1MS, unit="m")]
+        fig, ax = plt.subplots(figsize=(6, 3.6), constrained_layout=True)
+        for label, steps, errors in curves:
+            h = np.array(steps) * 1e3
+            ax.loglog(h, errors, "o-", label=label)
+            ax.loglog(h, errors[-1] * h / h[-1], "--", color="0.6", lw=1)
+        ax.set_xlabel("communication step of the plant [ms]  (dashed: order 1)")
+        ax.set_ylabel("error [m]")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.savefig(workdir / "conv.png", dpi=80)
+        plt.close(fig)
+        images.append(Image.from_png(workdir / "conv.png", "Error against the step"))
     return Section(anchor="convergence", title="Communication-step convergence", rows=rows,
-                   images=[Image.from_png(workdir / "conv.png", "Error against the step")],
-                   trace=[("Errors", [(f"h = {h * 1e3:g} ms", f"{e:.3g} m")
-                                      for h, e in zip(steps, errors, strict=True)])],
-                   description="Vehicle + Steering through the harness master (zero-order-hold "
-                               "coupling of delta and Fyf), a 0.5 Hz driver-torque slalom; "
-                               "first order is expected.")
+                   images=images, trace=[("Errors", trace)] if trace else [],
+                   description="Zero-order-hold coupling (the master's Jacobi stepping) "
+                               "converges with order 1. Plant alone: a 0.5 Hz driver-torque "
+                               "slalom; closed loop: only the plant's step changes.")
 
 
 # ------------------------------------------------------------------------------------------
@@ -686,7 +727,7 @@ def run_checks(scenario: Path | None = DETERMINISM_SCENARIO, duration: float | N
             ("plants vs references", lambda: check_plants(paths, workdir)),
             ("controller vs reference", lambda: check_controller(paths, workdir)),
             ("determinism", lambda: check_determinism(paths, scenario, duration)),
-            ("convergence", lambda: check_convergence(paths, workdir)),
+            ("convergence", lambda: check_convergence(paths, workdir, scenario, duration)),
         ]
         for title, fn in steps:
             t0 = time.perf_counter()

@@ -43,7 +43,7 @@ def test_all_checks_run_and_pass(report: tuple[int, str, Path]) -> None:
     for needed in ("ENV-PYTHON", "ENV-CC", "FMU-Vehicle", "FMU-Steering", "FMU-SharedController",
                    "PLANT-VEH-STEP", "PLANT-VEH-LIMIT", "PLANT-STE-STEP", "PLANT-STE-NONLIN",
                    "CTRL-T_assist", "CTRL-LoSA", "DET-PLANT", "DET-SCENARIO", "CONV-ORDER",
-                   "CONV-ERROR-1MS"):
+                   "CONV-ERROR-1MS", "CONV-LOOP-ORDER", "CONV-LOOP-1MS"):
         assert needed in ids
     assert f"report: {out / 'validation.html'}" in printed
 
