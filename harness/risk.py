@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from harness.traffic import TrafficVehicle, footprint
+from harness.traffic import TrafficVehicle
 from harness.unit import Port, PythonUnit
 
 Polygon = Sequence[tuple[float, float]]
@@ -77,6 +77,40 @@ def polygon_clearance(a: Polygon, b: Polygon) -> float:
     return best
 
 
+def rect_clearance(x1: float, y1: float, psi1: float, l1: float, w1: float,
+                   x2: float, y2: float, psi2: float, l2: float, w2: float) -> float:
+    """:func:`polygon_clearance` of two rectangles (centre, heading, length, width), fast.
+
+    Separating-axis test on the rectangles' four axes with projected half-extents (the
+    oriented-box test); when they are disjoint, the distance is the smallest distance of a
+    corner of one to the other box, computed in that box's own frame.
+    """
+    c1, s1, c2, s2 = math.cos(psi1), math.sin(psi1), math.cos(psi2), math.sin(psi2)
+    h1, g1, h2, g2 = 0.5 * l1, 0.5 * w1, 0.5 * l2, 0.5 * w2
+    dx, dy = x2 - x1, y2 - y1
+    cc = abs(c1 * c2 + s1 * s2)  # |cos(psi2 - psi1)|
+    ss = abs(s2 * c1 - c2 * s1)  # |sin(psi2 - psi1)|
+    worst = max(
+        abs(dx * c1 + dy * s1) - (h1 + h2 * cc + g2 * ss),    # box 1 long axis
+        abs(-dx * s1 + dy * c1) - (g1 + h2 * ss + g2 * cc),   # box 1 lateral axis
+        abs(dx * c2 + dy * s2) - (h2 + h1 * cc + g1 * ss),    # box 2 long axis
+        abs(-dx * s2 + dy * c2) - (g2 + h1 * ss + g1 * cc),   # box 2 lateral axis
+    )
+    if worst < 0.0:
+        return worst
+    best = math.inf
+    for (ax, ay, ca, sa, ha, ga), (bx, by, cb, sb, hb, gb) in (
+            ((x1, y1, c1, s1, h1, g1), (x2, y2, c2, s2, h2, g2)),
+            ((x2, y2, c2, s2, h2, g2), (x1, y1, c1, s1, h1, g1))):
+        for a, b in ((hb, gb), (-hb, gb), (-hb, -gb), (hb, -gb)):
+            px, py = bx + cb * a - sb * b - ax, by + sb * a + cb * b - ay
+            u, v = abs(px * ca + py * sa) - ha, abs(-px * sa + py * ca) - ga
+            d = math.hypot(max(u, 0.0), max(v, 0.0))
+            if d < best:
+                best = d
+    return best
+
+
 class RiskUnit(PythonUnit):
     """``ttc_left``, gaps and clearances of the ego with respect to the traffic.
 
@@ -133,7 +167,7 @@ class RiskUnit(PythonUnit):
 
     def update(self, t: float) -> None:
         u, y = self.u, self.y
-        ego = footprint(u["x"], u["y"], u["psi"], self.ego_length, self.ego_width)
+        ex, ey, epsi = u["x"], u["y"], u["psi"]
         ttc_l, gap_l, clr_l, clr = self.ttc_max, self.gap_max, self.gap_max, self.gap_max
         gap_lead, v_lead = self.gap_max, u["vx"]
         s_ego, v_ego = u["s"], u["vx"]
@@ -144,10 +178,9 @@ class RiskUnit(PythonUnit):
             )
             # only vehicles near enough can overlap: skip the polygon test for the others
             if abs(ds) < 0.5 * (self.ego_length + v.length) + 10.0:
-                c = polygon_clearance(
-                    ego,
-                    footprint(u[f"{v.id}_x"], u[f"{v.id}_y"], u[f"{v.id}_psi"], v.length, v.width),
-                )
+                c = rect_clearance(ex, ey, epsi, self.ego_length, self.ego_width,
+                                   u[f"{v.id}_x"], u[f"{v.id}_y"], u[f"{v.id}_psi"], v.length,
+                                   v.width)
             else:
                 c = min(self.gap_max, abs(ds) - 0.5 * (self.ego_length + v.length))
             clr = min(clr, c)

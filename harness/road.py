@@ -109,6 +109,16 @@ class Road:
         self._s = s_k
         self._x, self._y, self._psi = x, y, psi
         self._k, self._dk = k_k, dk_k
+        # curvature per piece (exactly linear in each): starts, start values, slopes
+        self._seg_s: list[float] = []
+        self._seg_k: list[float] = []
+        self._seg_dk: list[float] = []
+        s0 = -_EXT_BACK
+        for length, k0, k1 in pieces:
+            self._seg_s.append(s0)
+            self._seg_k.append(k0)
+            self._seg_dk.append((k1 - k0) / length)
+            s0 += length
         self._s_np = np.asarray(s_k)
         self._x_np, self._y_np = np.asarray(x), np.asarray(y)
 
@@ -119,8 +129,21 @@ class Road:
 
     def curvature(self, s: float) -> float:
         """Curvature of the reference path at ``s`` (1/m, positive turning left)."""
-        i = self._index(s)
-        return self._k[i] + self._dk[i] * (s - self._s[i])
+        j = max(bisect_right(self._seg_s, s) - 1, 0)
+        return self._seg_k[j] + self._seg_dk[j] * (s - self._seg_s[j])
+
+    def curvatures(self, s0: float, ds: float, n: int) -> list[float]:
+        """Curvature at ``s0 + k*ds`` for k = 1..n (the preview), ``ds >= 0``."""
+        seg_s, seg_k, seg_dk = self._seg_s, self._seg_k, self._seg_dk
+        j = max(bisect_right(seg_s, s0 + ds) - 1, 0)
+        last = len(seg_s) - 1
+        out = []
+        for k in range(1, n + 1):
+            s = s0 + k * ds
+            while j < last and s >= seg_s[j + 1]:
+                j += 1
+            out.append(seg_k[j] + seg_dk[j] * (s - seg_s[j]))
+        return out
 
     def pose(self, s: float) -> tuple[float, float, float, float]:
         """``(x, y, psi, kappa)`` of the reference path at arc length ``s``."""
@@ -145,7 +168,13 @@ class Road:
         return float(self._s_np[int(np.argmin(d2))])
 
     def project(self, x: float, y: float, s_guess: float | None = None) -> tuple[float, float]:
-        """``(s, d)``: arc length of the foot point and signed lateral offset (left positive).
+        """``(s, d)``: arc length of the foot point and signed lateral offset (left positive)."""
+        s, d, _, _ = self.project_full(x, y, s_guess)
+        return s, d
+
+    def project_full(self, x: float, y: float, s_guess: float | None = None
+                     ) -> tuple[float, float, float, float]:
+        """``(s, d, psi, kappa)``: :meth:`project` plus heading and curvature at the foot.
 
         Newton on the tangential component of ``p - c(s)``; the step is divided by
         ``1 - kappa*d`` (exact for a circle). Falls back to a global search when the warm start
@@ -164,11 +193,14 @@ class Road:
                 if denom < 0.1:  # beyond the centre of curvature: keep the step sane
                     denom = 0.1
                 s += along / denom
-                if abs(along) < 1e-10:
-                    return s, d
+                # Newton converges quadratically: after a step below 1e-5 m the foot point is
+                # exact to ~1e-10 m (curvatures <= 0.2 1/m); heading/curvature at the new s
+                if abs(along) < 1e-5:
+                    return s, d, psi + k * (along / denom), self.curvature(s)
             if attempt == 0:
                 s = self.nearest_knot(x, y)
-        return s, d
+        xc, yc, psi, k = self.pose(s)
+        return s, d, psi, k
 
 
 def _advance(
@@ -229,6 +261,7 @@ class RoadUnit(PythonUnit):
         self.step_size = step_size
         super().__init__(name)
         self._s: float | None = None
+        self._preview_names = [f"kappa_preview_{k}" for k in range(1, self.preview_n + 1)]
 
     def initialize(self, t0: float) -> None:
         self._s = None
@@ -236,9 +269,8 @@ class RoadUnit(PythonUnit):
 
     def update(self, t: float) -> None:
         u, y, road = self.u, self.y, self.road
-        s, d = road.project(u["x"], u["y"], self._s)
+        s, d, psi_c, k = road.project_full(u["x"], u["y"], self._s)
         self._s = s
-        _, _, psi_c, k = road.pose(s)
         y["e_y"] = d
         y["e_psi"] = wrap_angle(u["psi"] - psi_c)
         y["kappa"] = k
@@ -246,5 +278,6 @@ class RoadUnit(PythonUnit):
         y["lane_index"] = float(min(max(math.floor(d / road.lane_width + 0.5), 0), road.lanes - 1))
         if self.preview_n:
             ds = max(u["vx"], 0.0) * self.preview_dt
-            for j in range(1, self.preview_n + 1):
-                y[f"kappa_preview_{j}"] = road.curvature(s + j * ds)
+            ks = road.curvatures(s, ds, self.preview_n)
+            for name, k in zip(self._preview_names, ks, strict=True):
+                y[name] = k

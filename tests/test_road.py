@@ -97,3 +97,14 @@ def test_wrap_angle() -> None:
 def test_bad_road_is_refused() -> None:
     with pytest.raises(ValueError, match="segment 2 length"):
         Road([Segment(10.0), Segment(0.0)])
+
+
+def test_preview_curvatures_across_segment_boundaries() -> None:
+    road = Road([Segment(30.0), Segment(20.0, 0.0, 0.01), Segment(40.0, 0.01),
+                 Segment(25.0, 0.01, -0.004)])
+    for s0 in (-5.0, 12.3, 47.0, 99.0):
+        got = road.curvatures(s0, 1.1, 40)
+        assert got == pytest.approx([road.curvature(s0 + 1.1 * k) for k in range(1, 41)])
+    # the clothoid's curvature at its middle, straight beyond the end
+    assert road.curvature(40.0) == pytest.approx(0.005)
+    assert road.curvature(200.0) == 0.0

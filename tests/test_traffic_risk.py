@@ -10,7 +10,7 @@ import pytest
 from scipy.integrate import quad
 from scipy.optimize import brentq
 
-from harness.risk import RiskUnit, polygon_clearance, time_to_collision
+from harness.risk import RiskUnit, polygon_clearance, rect_clearance, time_to_collision
 from harness.road import Road, Segment
 from harness.traffic import TrafficUnit, TrafficVehicle, footprint
 
@@ -112,6 +112,20 @@ def test_clearance_known_cases() -> None:
     h = math.sqrt(2.0)  # half-diagonal of a 2x2 square
     sq = footprint(0.0, 1.0 + h - 0.2, math.pi / 4, 2.0, 2.0)
     assert polygon_clearance(a, sq) == pytest.approx(-0.2)
+
+
+def test_fast_rectangle_clearance_equals_the_polygon_one() -> None:
+    rng = np.random.default_rng(7)
+    overlaps = 0
+    for _ in range(400):
+        a = (rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-3.2, 3.2),
+             rng.uniform(3, 5), rng.uniform(1.5, 2))
+        b = (rng.uniform(-8, 8), rng.uniform(-5, 5), rng.uniform(-3.2, 3.2),
+             rng.uniform(3, 5), rng.uniform(1.5, 2))
+        ref = polygon_clearance(footprint(*a), footprint(*b))
+        overlaps += ref < 0
+        assert rect_clearance(*a, *b) == pytest.approx(ref, abs=1e-9)
+    assert 20 < overlaps < 380  # both branches exercised
 
 
 def test_risk_unit_on_a_two_lane_road() -> None:

@@ -1,0 +1,84 @@
+"""``scmil bench scenarios``: wall time and real-time factor of each closed-loop scenario.
+
+Each scenario is built and run ``--repeat`` times (plant FMUs at their 1 ms step, controller
+at its own, Python units at the scenario's rates, recording as in ``scmil run``, nothing
+written). Printed per scenario: the median and min/max wall time of the simulation loop
+(``Master.run``), the median set-up time (system build, FMU instantiation is inside the run),
+and the real-time factor ``simulated time / median loop wall time``. The issue's goal is
+S1 (``overtake_high_risk``) at least 50x faster than real time on the machine at hand.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+from harness.scenario import ScenarioError, load_scenario
+
+DEFAULT = ("overtake_high_risk", "overtake_low_risk", "overtake_return", "lane_keep_curve",
+           "overtake_low_risk_manual")
+GOAL = ("overtake_high_risk", 50.0)
+
+
+def bench(stems: list[str], repeat: int) -> list[dict[str, float | str]]:
+    from fmus.build import ensure_built
+    from harness.run import simulate_scenario
+
+    fmus = ensure_built()
+    rows = []
+    for stem in stems:
+        sc = load_scenario(stem)
+        walls, totals = [], []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            _, _, error, wall = simulate_scenario(sc, fmus)
+            totals.append(time.perf_counter() - t0)
+            if error:
+                raise RuntimeError(f"{stem}: run failed: {error}")
+            walls.append(wall)
+        med = statistics.median(walls)
+        rows.append({"scenario": sc.stem, "simulated_s": sc.duration,
+                     "plant_step_s": sc.rates["plant"], "wall_median_s": med,
+                     "wall_min_s": min(walls), "wall_max_s": max(walls),
+                     "setup_median_s": statistics.median(t - w for t, w in
+                                                         zip(totals, walls, strict=True)),
+                     "realtime_factor": sc.duration / med, "repeat": repeat})
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="scmil bench scenarios", description=__doc__.split("\n")[0])
+    ap.add_argument("scenarios", nargs="*", default=list(DEFAULT), metavar="SCENARIO")
+    ap.add_argument("--repeat", type=int, default=5, help="runs per scenario (median)")
+    ap.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    args = ap.parse_args(argv)
+    if args.repeat < 1:
+        ap.error("--repeat must be >= 1")
+    try:
+        rows = bench(args.scenarios, args.repeat)
+    except ScenarioError as e:
+        print(f"scmil bench scenarios: {e}", file=sys.stderr)
+        return 2
+    print(f"{'scenario':<26} {'sim [s]':>8} {'wall med [s]':>13} {'min':>7} {'max':>7} "
+          f"{'setup [s]':>10} {'x real time':>12}")
+    for r in rows:
+        print(f"{r['scenario']:<26} {r['simulated_s']:>8.1f} {r['wall_median_s']:>13.3f} "
+              f"{r['wall_min_s']:>7.3f} {r['wall_max_s']:>7.3f} {r['setup_median_s']:>10.3f} "
+              f"{r['realtime_factor']:>12.1f}")
+    goal = [r for r in rows if r["scenario"] == GOAL[0]]
+    if goal:
+        f = goal[0]["realtime_factor"]
+        print(f"goal: {GOAL[0]} >= {GOAL[1]:g}x real time: {f:.1f}x "
+              f"({'met' if f >= GOAL[1] else 'NOT met'}), plant step "
+              f"{goal[0]['plant_step_s'] * 1e3:g} ms, median of {args.repeat}")
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
