@@ -8,7 +8,6 @@ mailed on its own.
 from __future__ import annotations
 
 import base64
-import html
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -131,7 +130,3 @@ def write_html(path: str | Path, text: str) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text, encoding="utf-8")
     return path
-
-
-def escape(text: str) -> str:
-    return html.escape(text, quote=True)

@@ -22,7 +22,12 @@ from typing import Any
 from reports.figures import LANE_WIDTH, plot_birds_eye, plot_figure4
 from reports.html import Image, Row, Section, flatten, render_html, write_html
 from reports.junit import Case, Suite, write_junit
-from reports.requirements import CatalogueError, Requirement, load_catalogue
+from reports.requirements import (
+    CatalogueError,
+    Requirement,
+    UnknownRequirementError,
+    load_catalogue,
+)
 from reports.results import ResultsError, ScenarioResult, load_results
 from reports.timeseries import TimeSeriesError
 
@@ -217,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
         cat = load_catalogue(args.catalogue)
         paths = write_report(args.results, args.out, cat)
         data = json.loads(paths["summary"].read_text(encoding="utf-8"))
-    except (ResultsError, TimeSeriesError, CatalogueError, KeyError) as exc:
+    except (ResultsError, TimeSeriesError, CatalogueError, UnknownRequirementError) as exc:
         print(f"scmil report: error: {exc}", file=sys.stderr)
         return 2
     for stem, sc in data["scenarios"].items():
