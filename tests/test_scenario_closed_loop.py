@@ -138,3 +138,26 @@ def test_scmil_run_refuses_a_bad_scenario(tmp_path: Path, capsys) -> None:
     assert main([str(bad), "--out", str(tmp_path), "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "plant.Vehicle.mass_kg" in err and "unknown parameter" in err
+
+
+def test_a_failing_run_keeps_its_partial_results(built_fmus, tmp_path: Path,
+                                                 monkeypatch) -> None:
+    from harness.driver import DriverUnit
+
+    original = DriverUnit.step
+
+    def broken(self, t: float, h: float) -> None:
+        if t >= 1.0:
+            raise RuntimeError("driver model fault (injected)")
+        original(self, t, h)
+
+    monkeypatch.setattr(DriverUnit, "step", broken)
+    assert main(["overtake_low_risk", "--out", str(tmp_path), "--no-progress"]) == 1
+    d = tmp_path / "overtake_low_risk"
+    doc = json.loads((d / "metrics.json").read_text())
+    assert doc["passed"] is False and "injected" in doc["error"]
+    run = json.loads((d / "run.json").read_text())
+    assert run["completed"] is False
+    rows = (d / "timeseries.csv").read_text().strip().split("\n")
+    t_last = float(rows[-1].split(",")[0])
+    assert 0.9 <= t_last <= 1.0  # everything up to the fault is kept
