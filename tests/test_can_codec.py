@@ -268,5 +268,7 @@ def test_timeout_after_n_missing_cycles_once_then_resync(db: CanDatabase) -> Non
     ev = m.check_timeout(0.08)
     assert ev.kind is FaultKind.TIMEOUT and "30 ms" in ev.detail
     assert m.check_timeout(0.09) is None  # one event per gap
-    assert m.on_frame(0.10, 12, v) is None  # any counter accepted after a timeout
-    assert m.counts["timeout"] == 1 and m.valid_run == 1
+    # a frozen sender does not resynchronise: the last counter (5) repeated is still stale
+    assert m.on_frame(0.10, 5, v).kind is FaultKind.STALE
+    assert m.on_frame(0.11, 12, v) is None  # any other counter is accepted after a timeout
+    assert m.counts["timeout"] == 1 and m.counts["lost"] == 0 and m.valid_run == 1

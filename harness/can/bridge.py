@@ -99,7 +99,8 @@ class FrameMonitor:
         self.reset(t0)
 
     def reset(self, t0: float) -> None:
-        self.counter: int | None = None  # None: not synchronised (start, after a timeout)
+        self.counter: int | None = None  # last counter seen in a frame with good DLC/CRC
+        self.synced = False  # False at start and after a timeout: any new counter accepted
         self.last_valid_t = t0
         self.valid_run = 0
         self.timed_out = False
@@ -128,8 +129,9 @@ class FrameMonitor:
         prev = self.counter
         if prev is not None:
             delta = (counter - prev) % COUNTER_MODULO
-            if delta == 0:
+            if delta == 0:  # also after a timeout: a frozen sender must not resync
                 return self._event(t, FaultKind.STALE, f"alive counter {counter} repeated")
+        if prev is not None and self.synced:
             if delta > self.sup.max_counter_delta:
                 self.counts["lost"] += delta - 1
                 self.counter = counter  # resynchronise on the new sequence
@@ -141,6 +143,7 @@ class FrameMonitor:
                 )
             self.counts["lost"] += delta - 1
         self.counter = counter
+        self.synced = True
         self.valid_run += 1
         self.counts["valid"] += 1
         self.last_valid_t = t
@@ -154,7 +157,7 @@ class FrameMonitor:
         if self.timed_out or age <= (self.sup.timeout_cycles - 0.5) * self.spec.cycle_time:
             return None
         self.timed_out = True
-        self.counter = None
+        self.synced = False
         return self._event(
             t,
             FaultKind.TIMEOUT,
@@ -172,7 +175,8 @@ def mode_from_losa(losa: float) -> Mode:
 
 
 def _toward(x: float, target: float, step: float) -> float:
-    return target if abs(target - x) <= step else x + math.copysign(step, target - x)
+    # the relative slack lets a ramp land exactly on its target despite float sums
+    return target if abs(target - x) <= step * (1 + 1e-9) else x + math.copysign(step, target - x)
 
 
 class CanWheelUnit(PythonUnit):
@@ -305,7 +309,7 @@ class CanWheelUnit(PythonUnit):
         self.mode_sent = Mode.OFF
         self._t_rx: float | None = None
         self._last_kind: dict[int, FaultKind] = {}
-        self._wall0: float | None = None
+        self._wall0 = 0.0
         self.overruns = 0
 
     def initialize(self, t0: float) -> None:
@@ -324,6 +328,8 @@ class CanWheelUnit(PythonUnit):
                 break
         self._reset_state(t0)
         self._t0 = t0
+        if self.realtime:  # simulated t0 = now on the wall clock
+            self._wall0 = self._clock()
         self.update(t0)
 
     def terminate(self) -> None:
@@ -484,12 +490,10 @@ class CanWheelUnit(PythonUnit):
     def _pace(self, t: float, h: float) -> None:
         """Sleep until the wall clock reaches simulated time ``t + h`` (real-time runs).
 
-        The wall clock is anchored at the first step; a step that ends late is counted in
+        The wall clock is anchored at :meth:`initialize`; a step that ends late is counted in
         :attr:`overruns` and not made up for by sleeping less later (no catch-up bursts).
         """
         now = self._clock()
-        if self._wall0 is None:
-            self._wall0 = now - (t - self._t0)
         delay = self._wall0 + (t + h - self._t0) - now
         if delay > 0:
             self._sleep(delay)

@@ -16,9 +16,9 @@ sides of the bus.
 
 Fault injection (:meth:`WheelSimulator.inject`), on frames sent at ``start <= t < end``:
 ``drop`` (frame not sent, counter still advances: lost frames / timeout), ``stop`` (drop with
-no end), ``freeze_counter`` (counter does not advance: stale), ``counter_jump`` (counter skips
-``jump`` values once per frame), ``corrupt_crc`` (CRC byte XOR 0x5A), ``wrong_dlc`` (payload cut
-by one byte).
+no end), ``freeze_counter`` (the previous frame's counter repeated: stale), ``counter_jump``
+(counter skips ``jump`` values once per frame), ``corrupt_crc`` (CRC byte XOR 0x5A),
+``wrong_dlc`` (payload cut by one byte).
 """
 
 from __future__ import annotations
@@ -202,10 +202,12 @@ class WheelSimulator(PythonUnit):
 
     def _send(self, t: float, frame: str, values: dict[str, float]) -> None:
         active = {i.kind: i for i in self.injections if i.active(t, frame)}
-        counter = self.counters[frame]
-        if "counter_jump" in active:
-            counter = (counter + active["counter_jump"].jump) % COUNTER_MODULO
-        if "freeze_counter" not in active:
+        counter = self.counters[frame]  # the next counter value
+        if "freeze_counter" in active:  # repeat the previous frame's counter
+            counter = (counter - 1) % COUNTER_MODULO
+        else:
+            if "counter_jump" in active:
+                counter = (counter + active["counter_jump"].jump) % COUNTER_MODULO
             self.counters[frame] = (counter + 1) % COUNTER_MODULO
         if "drop" in active or "stop" in active:
             return
