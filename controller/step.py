@@ -126,10 +126,9 @@ def build(
     lbx = -P["T_max"] * ca.DM.ones(N)
     ubx = P["T_max"] * ca.DM.ones(N)
     plan_shift = _shift(plan_prev, dt / Ts)
-    aux = theta_d
     pre = ca.Function(
         "scmil_ctrl_pre", [u, dt, p, s],
-        [ca.densify(e) for e in (H, g0, lba, uba, lbx, ubx, plan_shift, aux)],
+        [ca.densify(e) for e in (H, g0, lba, uba, lbx, ubx, plan_shift, theta_d)],
         ["u", "dt", "p", "s"],
         ["h", "g", "lba", "uba", "lbx", "ubx", "x0", "aux"],
     )
@@ -178,10 +177,7 @@ def build(
     T_loha = ca.if_else(on, _loha_torque(P, loha, theta_ref, U_in["theta"], U_in["omega"]), 0)
     T_assist = _sat(losa * T_mpc + T_loha, P["T_max"])
     y = ca.vertcat(T_assist, loha, losa, T_mpc, T_loha, theta_ref, status, dey)
-    s_next = ca.vertcat(
-        plan,
-        T_mpc, losa, U_in["e_y"], dey, fail_time,
-    )
+    s_next = ca.vertcat(plan, T_mpc, losa, U_in["e_y"], dey, fail_time)  # StateLayout order
     post = ca.Function(
         "scmil_ctrl_post", [u, dt, p, s, aux_in, Usol, qp_ok], [y, s_next],
         ["u", "dt", "p", "s", "aux", "U", "qp_ok"], ["y", "s_next"],
