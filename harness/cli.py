@@ -15,13 +15,13 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("build",): ("fmus.build", "build the FMUs into fmus/build/"),
     ("simulate",): ("harness.simulate", "run an open-loop system with input profiles from a CSV"),
     ("run",): ("harness.run", "run scenario files (closed loop) and write results"),
-    ("report",): ("reports.report", "write the V&V report (HTML, JUnit XML, JSON) of a results folder"),
+    ("report",): ("reports.report", "write the V&V report (HTML, JUnit XML, JSON) of results"),
     ("validate",): ("harness.validate", "run the toolchain validation and write its report"),
-    ("regress",): ("reports.regress", "compare results with the committed baselines (tube tolerances)"),
-    ("baseline", "update"): ("reports.baseline", "rewrite the regression baselines from a results folder"),
-    ("bench", "cosim"): ("harness.bench_cosim", "benchmark the co-simulation master against a bare FMPy loop"),
+    ("regress",): ("reports.regress", "compare results with the baselines (tube tolerances)"),
+    ("baseline", "update"): ("reports.baseline", "rewrite the regression baselines from results"),
+    ("bench", "cosim"): ("harness.bench_cosim", "master overhead against a bare FMPy loop"),
     ("bench", "mpc"): ("harness.bench_mpc", "benchmark the generated MPC solve time"),
-    ("bench", "scenarios"): ("harness.bench_scenarios", "wall time and real-time factor per scenario"),
+    ("bench", "scenarios"): ("harness.bench_scenarios", "wall time and real-time factor"),
 }
 
 
