@@ -39,6 +39,8 @@ class TrafficVehicle:
 
     def distance(self, t0: float, t1: float) -> float:
         """Arc length travelled between ``t0`` and ``t1`` (exact for the linear profile)."""
+        if len(self.speed_profile) == 1:
+            return self.speed_profile[0][1] * (t1 - t0)
         # integrate the piecewise-linear profile exactly: split at its breakpoints
         cuts = [t0] + [tp for tp, _ in self.speed_profile if t0 < tp < t1] + [t1]
         return sum(
