@@ -171,3 +171,47 @@ def test_disabled_driver_applies_no_torque() -> None:
     d.initialize(0.0)
     _, outs = _resist(d, 0.0, 1.0, 3.0)
     assert all(o["T_driver"] == 0.0 and o["intention"] == 0.0 for _, o in outs)
+
+
+# -- ego speed keeping (the driver's longitudinal side, harness.speed) --------------------------
+
+def test_speed_pi_on_a_point_mass_matches_the_analytic_response() -> None:
+    """m*v' = Fx with Fx = m*(kp*e + ki*int e): e'' + kp*e' + ki*e = 0, e(0) = e0,
+    e'(0) = -kp*e0 (the P part acts at once). Underdamped for kp^2 < 4*ki."""
+    from harness.speed import SpeedUnit
+
+    kp, ki, m, e0 = 0.8, 0.5, 1500.0, 2.0
+    unit = SpeedUnit(22.0, mass=m, kp=kp, ki=ki, fx_min=-1e9, fx_max=1e9)
+    v, h, t = 20.0, 1e-4, 0.0
+    wd = math.sqrt(ki - kp * kp / 4)
+    a = kp / 2
+    unit.set_inputs([v, 500.0, 0.0, 0.0])
+    unit.initialize(0.0)
+    while t < 6.0 - 1e-12:
+        unit.set_inputs([v, 500.0, 0.0, 0.0])
+        unit.update(t)
+        fx = unit.get_outputs()[0]
+        unit.step(t, h)
+        v += fx / m * h
+        t += h
+    # e(t) = e0 * exp(-a t) * (cos(wd t) + (a - kp)/wd * sin(wd t))
+    e_ref = e0 * math.exp(-a * t) * (math.cos(wd * t) + (a - kp) / wd * math.sin(wd * t))
+    assert 22.0 - v == pytest.approx(e_ref, abs=2e-3)
+
+
+def test_speed_saturation_antiwindup_and_lead_following() -> None:
+    from harness.speed import SpeedUnit
+
+    unit = SpeedUnit(30.0, mass=1000.0, kp=1.0, ki=1.0, fx_max=2000.0, follow_lead=True,
+                     d0=8.0, t_gap=1.0, tau=4.0)
+    unit.set_inputs([20.0, 500.0, 0.0, 1.0])  # lead far away, ego in the left lane
+    unit.initialize(0.0)
+    for k in range(100):  # saturated the whole time: the integral must not grow
+        unit.update(k * 0.01)
+        assert unit.get_outputs()[0] == 2000.0
+        unit.step(k * 0.01, 0.01)
+    assert unit._i == 0.0
+    # behind a lead in the ego lane: v_cmd = v_lead + (gap - d0 - t_gap*vx)/tau
+    unit.set_inputs([20.0, 30.0, 18.0, 0.0])
+    unit.update(1.0)
+    assert unit.get_outputs()[1] == pytest.approx(18.0 + (30.0 - 8.0 - 20.0) / 4.0)
