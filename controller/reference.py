@@ -16,7 +16,7 @@ import numpy as np
 from controller import fuzzy, step
 from controller.params import PARAMS_FILE, load_params
 
-#: outputs of one step: the post Function's, plus the solver's iteration count and success
+#: outputs of one step: the post Function's, plus the solver's iteration count
 STEP_OUTPUTS = step.OUTPUT_NAMES + ("mpc_iterations",)
 
 
