@@ -182,3 +182,18 @@ def test_portmap_fits_the_fmu_and_the_horizon(fmu_path) -> None:
     # harness.run reads the preview spacing from the first preview input's description
     desc = next(v.description for v in md.modelVariables if v.name == "kappa_preview_1")
     assert f"= {P.Ts:.3g} s ahead" in desc
+
+
+def test_runs_in_a_generic_importer(fmu_path) -> None:
+    """fmpy.simulate_fmu (FMPy's own master, not the harness) drives the FMU at Ts_ctrl."""
+    import fmpy
+
+    names = step.input_names(P.N)
+    rows = [tuple([t] + [sweep(int(round(t / DT)), names)[n] for n in names])
+            for t in (0.0, 1.0, 2.0, 3.0)]
+    signals = np.array(rows, dtype=[("time", float)] + [(n, float) for n in names])
+    res = fmpy.simulate_fmu(str(fmu_path), stop_time=3.0, output_interval=DT, input=signals,
+                            output=["T_assist", "LoSA", "mpc_status"])
+    assert len(res) == 301
+    assert np.all(np.isfinite(res["T_assist"])) and np.all(res["mpc_status"] == 0)
+    assert np.abs(res["T_assist"]).max() > 0.1 and np.abs(res["T_assist"]).max() <= 15.0
