@@ -444,3 +444,91 @@ def test_realtime_pacing_sleeps_to_the_wall_clock(bus_factory) -> None:
     Master(System([busy, bridge], base_step=H)).run(len(costs) * H)
     assert bridge.overruns == 1
     assert fc.sleeps == pytest.approx([0.008, 0.007, 0.009, 0.008])
+
+
+# -- reception details, driven by hand ------------------------------------------------------
+def _angle(theta: float, counter: int) -> can.Message:
+    return DB.encode(WHEEL_ANGLE, {"theta": theta, "omega": 0.0}, counter)
+
+
+def _torque(td: float, counter: int) -> can.Message:
+    return DB.encode(DRIVER_TORQUE, {"T_driver": td}, counter)
+
+
+def test_newest_valid_frame_per_id_is_used(bus_factory) -> None:
+    wheel_bus = bus_factory()
+    bridge = CanWheelUnit(bus_factory())
+    wheel_bus.send(_angle(9.9, 0))  # queued before the run: discarded at initialize
+    bridge.initialize(0.0)
+    assert bridge.y["theta"] == 0.0
+    wheel_bus.send(_angle(0.1, 1))
+    wheel_bus.send(_angle(0.2, 2))  # newest valid
+    bad = _angle(0.3, 3)
+    bad.data[0] ^= 1
+    wheel_bus.send(bad)  # newer but corrupt: not used
+    wheel_bus.send(_torque(1.5, 0))
+    wheel_bus.send(can.Message(arbitration_id=0x7FF, is_extended_id=False, data=[1]))  # foreign
+    wheel_bus.send(can.Message(is_error_frame=True))
+    bridge.update(0.01)
+    assert bridge.y["theta"] == pytest.approx(0.2) and bridge.y["T_driver"] == pytest.approx(1.5)
+    assert [(e.frame, e.kind) for e in bridge.events] == [(WHEEL_ANGLE, FaultKind.CRC)]
+    assert bridge.y["can_rx_frames"] == 3 and bridge.y["can_bus_errors"] == 1
+    assert bridge.y["can_fault"] == 1 and bridge.state == BridgeState.FAULT
+    bridge.update(0.01)  # same instant again (phase 0 + phase 1): no second poll
+    assert bridge.y["can_rx_frames"] == 3
+    bridge.terminate()
+
+
+def test_receive_failure_counts_and_times_out(caplog) -> None:
+    class Broken(can.BusABC):
+        def __init__(self) -> None:
+            super().__init__(channel="broken")
+
+        def _recv_internal(self, timeout):  # noqa: ANN001, ANN202
+            raise can.CanOperationError("interface down")
+
+        def send(self, msg, timeout=None) -> None:  # noqa: ANN001
+            raise can.CanOperationError("interface down")
+
+    bus = Broken()
+    bridge = CanWheelUnit(bus)
+    with caplog.at_level(logging.WARNING, logger="harness.can.bridge"):
+        bridge.initialize(0.0)
+        for k in range(1, 5):
+            bridge.update(k * H)
+            bridge.step(k * H, H)
+    assert caplog.text.count("CAN send of SCMIL_AssistCommand failed") == 1  # not every step
+    assert bridge.y["can_bus_errors"] == 5 and bridge.y["can_tx_errors"] == 3  # + update(t0)
+    assert bridge.tx_errors == 4 and bridge.y["can_timeouts"] == 2
+    bus.shutdown()
+
+
+def test_wheel_watchdog_and_command_checks(bus_factory) -> None:
+    loop_bus = bus_factory()
+    wheel = WheelSimulator(bus_factory(), script=lambda t: (0, 0, 0))
+    wheel.initialize(0.0)
+    cmd = {
+        "T_assist": 4.0,
+        "LoHA": 0.5,
+        "LoSA": 1.0,
+        "Mode": 1,
+        "DriverWarning": 0,
+        "FaultKind": 0,
+        "RxErrorCount": 0,
+    }
+    loop_bus.send(DB.encode(ASSIST_COMMAND, cmd, 0))
+    wheel.update(0.01)
+    assert wheel.y["hw_T_assist"] == 4.0 and wheel.y["hw_LoHA"] == 0.5
+    bad = DB.encode(ASSIST_COMMAND, {**cmd, "T_assist": 9.0}, 1)
+    bad.data[3] ^= 0x10
+    loop_bus.send(bad)
+    loop_bus.send(DB.encode(ASSIST_COMMAND, {**cmd, "T_assist": 9.0}, 0))  # repeated counter
+    wheel.update(0.02)
+    assert wheel.y["hw_T_assist"] == 4.0 and wheel.y["hw_rx_errors"] == 2
+    wheel.update(0.03)
+    assert wheel.y["hw_T_assist"] == 4.0
+    wheel.update(0.04)  # 3 cycles without a valid command: the wheel's own watchdog
+    assert wheel.y["hw_T_assist"] == 0.0
+    with pytest.raises(ValueError, match="unknown fault 'flip'"):
+        wheel.inject("flip", 0.0)
+    wheel.terminate()

@@ -267,6 +267,7 @@ class CanWheelUnit(PythonUnit):
             Port("can_lost_frames", "", 0.0, "frames missing in the alive-counter sequence"),
             Port("can_rx_frames", "", 0.0, "valid frames received, all IDs"),
             Port("can_tx_errors", "", 0.0, "command frames the bus refused to send"),
+            Port("can_bus_errors", "", 0.0, "error frames received + failed receive calls"),
             Port("can_mode", "", 0.0, "Mode of the last command frame sent"),
             Port("T_assist_sent", "N.m", 0.0, "T_assist of the last command frame sent"),
             Port("driver_warning", "", 0.0, "DriverWarning of the last command frame sent"),
@@ -305,6 +306,8 @@ class CanWheelUnit(PythonUnit):
         self.n_events_dropped = 0
         self.tx_counter = 0
         self.tx_errors = 0
+        self.bus_errors = 0
+        self._rx_failing = self._tx_failing = False
         self.t_sent = 0.0
         self.mode_sent = Mode.OFF
         self._t_rx: float | None = None
@@ -323,9 +326,12 @@ class CanWheelUnit(PythonUnit):
                 for s in self.rx_specs
             ]
             self.bus = self._bus_config.open(can_filters=filters)
-        for _ in range(MAX_FRAMES_PER_STEP):  # frames queued before the run are stale
-            if self.bus.recv(timeout=0.0) is None:
-                break
+        try:
+            for _ in range(MAX_FRAMES_PER_STEP):  # frames queued before the run are stale
+                if self.bus.recv(timeout=0.0) is None:
+                    break
+        except can.CanError as e:  # reported again (and counted) by the first update
+            log.warning("CAN receive failed at initialize: %s", e)
         self._reset_state(t0)
         self._t0 = t0
         if self.realtime:  # simulated t0 = now on the wall clock
@@ -369,10 +375,22 @@ class CanWheelUnit(PythonUnit):
         events: list[CanEvent] = []
         by_id = self._by_id
         for _ in range(MAX_FRAMES_PER_STEP):
-            msg = self.bus.recv(timeout=0.0)
+            try:
+                msg = self.bus.recv(timeout=0.0)
+            except can.CanError as e:  # interface down etc.: the timeouts take it from here
+                self.bus_errors += 1
+                (log.debug if self._rx_failing else log.warning)(
+                    "CAN receive failed at t = %.3f s: %s", t, e
+                )
+                self._rx_failing = True
+                break
+            self._rx_failing = False
             if msg is None:
                 break
-            if msg.is_error_frame or msg.is_remote_frame:
+            if msg.is_error_frame:
+                self.bus_errors += 1
+                continue
+            if msg.is_remote_frame:
                 continue
             mon = by_id.get((msg.arbitration_id, msg.is_extended_id))
             if mon is None:
@@ -443,6 +461,7 @@ class CanWheelUnit(PythonUnit):
         y["can_lost_frames"] = float(c["lost"])
         y["can_rx_frames"] = float(c["valid"])
         y["can_tx_errors"] = float(self.tx_errors)
+        y["can_bus_errors"] = float(self.bus_errors)
         y["can_mode"] = float(self.mode_sent)
         y["T_assist_sent"] = self.t_sent
         y["driver_warning"] = float(self.warning)
@@ -485,7 +504,12 @@ class CanWheelUnit(PythonUnit):
             self.bus.send(msg, timeout=0.001)
         except can.CanError as e:
             self.tx_errors += 1
-            log.warning("CAN send of %s failed: %s", self.tx_spec.name, e)
+            (log.debug if self._tx_failing else log.warning)(
+                "CAN send of %s failed: %s", self.tx_spec.name, e
+            )
+            self._tx_failing = True
+        else:
+            self._tx_failing = False
 
     def _pace(self, t: float, h: float) -> None:
         """Sleep until the wall clock reaches simulated time ``t + h`` (real-time runs).
