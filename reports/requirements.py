@@ -126,6 +126,8 @@ class Verdict:
 
 def _fmt(x: float) -> str:
     x = float(x)
+    if not math.isfinite(x):  # inf (e.g. "never reached") and NaN print as such
+        return str(x)
     if x == int(x) and abs(x) < 1e6:
         return str(int(x))
     return f"{x:.4g}"

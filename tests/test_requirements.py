@@ -132,3 +132,11 @@ def test_malformed_catalogue_names_file_id_and_key(tmp_path: Path, mutation: tup
 def test_missing_catalogue_file(tmp_path: Path) -> None:
     with pytest.raises(CatalogueError, match="not found"):
         load_catalogue(tmp_path / "nope.toml")
+
+
+def test_infinite_metric_fails_with_readable_reason(tmp_path: Path) -> None:
+    # e.g. a rise time that was never reached is measured as +inf
+    cat = load_catalogue(_write(tmp_path, GOOD))
+    (v,) = evaluate(["R-LE"], {"m1": math.inf}, cat)
+    assert not v.passed and "measured inf" in v.reason
+    assert json.loads(json.dumps(v.to_dict(), allow_nan=False))["measured"] is None
