@@ -16,11 +16,13 @@ setup: $(BIN)/python
 setup-test: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 
-# main job: build the FMUs, run the paper's scenarios, write the V&V report
+# main job: build the FMUs, run the paper's scenarios (S1-S3 + the manual baseline of S2),
+# then write the V&V report even when a requirement failed; the exit status is the run's.
+SCENARIOS := overtake_high_risk overtake_low_risk overtake_return overtake_low_risk_manual
 run: setup
 	$(BIN)/scmil build
-	$(BIN)/scmil run harness/scenarios/overtake_high_risk.toml harness/scenarios/overtake_low_risk.toml harness/scenarios/overtake_return.toml --out $(OUT)
-	$(BIN)/scmil report $(OUT)
+	status=0; $(BIN)/scmil run $(SCENARIOS) --out $(OUT) || status=$$?; \
+	$(BIN)/scmil report $(OUT) && exit $$status
 
 # tests: lint + the pytest suites (the suites build the FMUs they need)
 test: setup-test
