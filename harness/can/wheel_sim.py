@@ -140,6 +140,7 @@ class WheelSimulator(PythonUnit):
         self._cmd_counter: int | None = None
         self._cmd_age = 0
         self.n_rx = self.n_rx_err = self.n_tx = 0
+        self._t_rx: float | None = None
 
     def initialize(self, t0: float) -> None:
         if self.bus is None:
@@ -185,7 +186,8 @@ class WheelSimulator(PythonUnit):
             self.cmd = {}
 
     def update(self, t: float) -> None:
-        if self.bus is not None:
+        if self.bus is not None and t != self._t_rx:  # once per instant (phases 0 and 1)
+            self._t_rx = t
             self._receive()
         theta, omega, td = self._state(t)
         y, c = self.y, self.cmd
@@ -241,3 +243,30 @@ class WheelSimulator(PythonUnit):
             tq = self._t_driver(t + i * dt) + ta - self.B * self.omega - self.K * self.theta
             self.omega += dt * tq / self.J
             self.theta += dt * self.omega
+
+
+class WheelEndpoint(WheelSimulator):
+    """The wheel side of a CAN link whose wheel is another unit (e.g. the Steering FMU).
+
+    Instead of its own model it sends its inputs ``theta, omega, T_driver`` (connected from the
+    wheel unit) and outputs the received command (``hw_T_assist`` to drive the wheel unit's
+    ``T_assist``): a bus-in-the-loop stand-in for real hardware. Fault injection as above.
+    """
+
+    inputs = (
+        Port("theta", "rad", 0.0, "wheel angle to send"),
+        Port("omega", "rad/s", 0.0, "wheel rate to send"),
+        Port("T_driver", "N.m", 0.0, "driver torque to send"),
+    )
+
+    def __init__(self, bus: can.BusABC | None = None, *, name: str = "wheel_end", **kw) -> None:
+        super().__init__(bus, name=name, **kw)
+
+    def _state(self, t: float) -> tuple[float, float, float]:
+        u = self.u
+        return u["theta"], u["omega"], u["T_driver"]
+
+    def step(self, t: float, h: float) -> None:
+        theta, omega, td = self._state(t)
+        self._send(t, WHEEL_ANGLE, {"theta": theta, "omega": omega})
+        self._send(t, DRIVER_TORQUE, {"T_driver": td})

@@ -1,0 +1,84 @@
+"""Put a CAN link into an existing closed loop: controller <-> CAN <-> steering wheel unit.
+
+:func:`insert_can_link` rewires a :class:`~harness.system.System` (e.g. the scenario loop of
+``harness.run.build_system``) so that the controller no longer reads the wheel unit directly:
+
+* wheel ``theta``, ``omega`` and the driver's ``T_driver`` that fed the controller go
+  wheel unit -> :class:`~harness.can.wheel_sim.WheelEndpoint` -> bus ->
+  :class:`~harness.can.bridge.CanWheelUnit` -> controller;
+* the controller's ``T_assist`` (with ``LoHA``, ``LoSA``) goes controller -> bridge -> bus ->
+  endpoint, whose ``hw_T_assist`` (what the wheel applies) replaces it at every former
+  destination (the steering's ``T_assist``, the driver's feel of it).
+
+Everything else is unchanged. With real hardware the endpoint and the wheel unit are the wheel
+itself; this function is for running the project's own loop with the bus, its delays, its
+supervision and injected faults in the middle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import can
+
+from harness.can.bridge import CanWheelUnit
+from harness.can.wheel_sim import WheelEndpoint
+from harness.system import ConfigError, Connection, System
+
+_COMMAND = ("T_assist", "LoHA", "LoSA")
+
+
+@dataclass
+class CanLink:
+    system: System
+    bridge: CanWheelUnit
+    endpoint: WheelEndpoint
+
+
+def insert_can_link(
+    system: System,
+    loop_bus: can.BusABC,
+    wheel_bus: can.BusABC,
+    *,
+    controller: str = "controller",
+    **bridge_kwargs,
+) -> CanLink:
+    """A new system with the CAN link between ``controller`` and the units feeding it.
+
+    ``loop_bus`` / ``wheel_bus``: the two ends (e.g. two ``interface="virtual"`` buses on one
+    channel). ``bridge_kwargs`` go to :class:`CanWheelUnit` (supervision, name, ...).
+    """
+    if controller not in system.units:
+        raise ConfigError(f"insert_can_link: no unit {controller!r} in the system")
+    bridge = CanWheelUnit(loop_bus, **bridge_kwargs)
+    endpoint = WheelEndpoint(wheel_bus)
+    rx = {p.name for p in bridge.outputs} & {p.name for p in endpoint.inputs}
+    for n in (bridge.name, endpoint.name):
+        if n in system.units:
+            raise ConfigError(f"insert_can_link: the system already has a unit {n!r}")
+    conns: list[Connection] = []
+    fed: set[str] = set()
+    for c in system.connections:
+        if c.dst_unit == controller and c.dst_port in rx:
+            if c.dst_port not in fed:
+                conns.append(Connection(c.src_unit, c.src_port, endpoint.name, c.dst_port))
+                fed.add(c.dst_port)
+            conns.append(Connection(bridge.name, c.dst_port, controller, c.dst_port, c.delayed))
+        elif c.src_unit == controller and c.src_port == "T_assist":
+            conns.append(Connection(endpoint.name, "hw_T_assist", c.dst_unit, c.dst_port))
+        else:
+            conns.append(c)
+    if not fed:
+        raise ConfigError(
+            f"insert_can_link: nothing feeds {controller!r} with {', '.join(sorted(rx))}"
+        )
+    outs = {p.name for p in system.units[controller].outputs}
+    for p in _COMMAND:
+        if p in outs:
+            conns.append(Connection(controller, p, bridge.name, p))
+    steps = {n: system.comm_step(n) for n in system.units}
+    steps[bridge.name] = bridge.step_size
+    steps[endpoint.name] = endpoint.step_size
+    new = System([*system.units.values(), bridge, endpoint], conns, system.base_step, steps)
+    new.fixed = dict(system.fixed)
+    return CanLink(new, bridge, endpoint)
