@@ -1,8 +1,9 @@
 """CRC-8/SAE-J1850 and the end-to-end (E2E) frame CRC of the scmil DBC.
 
-CRC-8/SAE-J1850 (the CRC of AUTOSAR E2E profile 1 and of the AUTOSAR CRC library's
-``Crc_CalculateCRC8``): width 8, polynomial 0x1D, init 0xFF, no reflection, final XOR 0xFF;
-check value ``crc8_sae_j1850(b"123456789") == 0x4B``.
+CRC-8/SAE-J1850 (the AUTOSAR CRC library's ``Crc_CalculateCRC8``, which E2E profile 1 uses):
+width 8, polynomial 0x1D, init 0xFF, no reflection, final XOR 0xFF; check value
+``crc8_sae_j1850(b"123456789") == 0x4B``. The frame layout below is P01-like, not claimed to be
+bit-compatible with an AUTOSAR P01 stack.
 
 The E2E CRC of a frame covers its 16-bit data ID (low byte first, then high byte; the DBC
 attribute ``DataID``) followed by the payload bytes 1..DLC-1; it is stored in byte 0. Including a
