@@ -6,4 +6,5 @@
 - :mod:`harness.can.wheel_sim`: :class:`WheelSimulator`, a steering wheel on the other end of a
   virtual bus, with fault injection (tests and demos).
 - :mod:`harness.can.config`: bus and supervision configuration from TOML (``config.toml``).
+- :mod:`harness.can.link`: :func:`insert_can_link`, the CAN link inside the scenario loop.
 """
