@@ -149,11 +149,11 @@ def variables_toml(params: Params) -> str:
                         description=desc))
     for n, (vtype, unit, desc) in _OUTPUT_INFO.items():
         out.append(_var(n, "output", vtype, unit=unit, description=desc))
-    out.append(_var("N", "local", "Integer", start=params.N,
+    out.append(_var("N", "constant", "Integer", start=params.N,
                     description="MPC horizon (steps), fixed at code generation"))
-    out.append(_var("Ts", "local", start=params.Ts, unit="s",
+    out.append(_var("Ts", "constant", start=params.Ts, unit="s",
                     description="MPC prediction step, fixed at code generation"))
-    out.append(_var("Ts_ctrl", "local", start=params.Ts_ctrl, unit="s",
+    out.append(_var("Ts_ctrl", "constant", start=params.Ts_ctrl, unit="s",
                     description="controller period the FMU is built for (= communication step)"))
     return "\n".join(out)
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-CAUSALITIES = ("parameter", "tunable", "input", "output", "local")
+CAUSALITIES = ("parameter", "tunable", "input", "output", "local", "constant")
 TYPES = ("Real", "Integer")
 _C_CAUSALITY = {
     "parameter": "SCMIL_PARAMETER",
@@ -23,6 +23,7 @@ _C_CAUSALITY = {
     "input": "SCMIL_INPUT",
     "output": "SCMIL_OUTPUT",
     "local": "SCMIL_LOCAL",
+    "constant": "SCMIL_LOCAL",  # read-only, fixed when the FMU was built
 }
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _MODEL_KEYS = {"name", "description", "internal_step", "default_step", "version"}
@@ -197,7 +198,7 @@ def load(path: Path | str) -> ModelInfo:
         vtype = rv.get("type", "Real")
         if vtype not in TYPES:
             raise ModelDescriptionError(f"{where}key 'type' must be one of {TYPES}, got {vtype!r}")
-        if "start" not in rv and causality in ("parameter", "tunable", "input"):
+        if "start" not in rv and causality in ("parameter", "tunable", "input", "constant"):
             raise ModelDescriptionError(f"{where}missing key 'start' (required for {causality})")
         start = _num(rv.get("start", 0.0), where, "start")
         vmin = _num(rv.get("min", -math.inf), where, "min")
@@ -370,6 +371,8 @@ def model_description_xml(
             caus, init = "parameter", "exact"
         elif v.causality == "input":
             caus, var, init = "input", ("discrete" if discrete else "continuous"), None
+        elif v.causality == "constant":  # FMI 2.0: a constant local needs initial="exact"
+            caus, var, init = "local", "constant", "exact"
         else:
             caus, var, init = v.causality, ("discrete" if discrete else "continuous"), "calculated"
         attrs = f'name={q(v.name)} valueReference="{i}" causality="{caus}" variability="{var}"'

@@ -86,19 +86,18 @@ def _fmu_start(md: Any, name: str) -> float:
 def _preview_grid(md: Any) -> tuple[int, float]:
     """Number and spacing (s) of the controller's curvature-preview inputs.
 
-    ``N`` and ``Ts`` are calculated locals (FMI gives them no start value), so the count comes
-    from the ``kappa_preview_k`` inputs and the spacing from their description
-    ("road curvature k*Ts = <t> s ahead"), the one place the FMU states it.
+    The count is the number of ``kappa_preview_k`` inputs; the spacing is the controller's
+    prediction step, the FMU's constant ``Ts`` (preview k is the curvature k*Ts ahead).
     """
     prev = [v for v in md.modelVariables if v.causality == "input"
             and re.fullmatch(r"kappa_preview_\d+", v.name)]
     if not prev:
         return 0, 0.0
-    m = re.search(r"=\s*([0-9.eE+-]+)\s*s ahead", prev[0].description or "")
-    if m is None:
-        raise ConfigError(f"SharedController: cannot read the preview step from the description "
-                          f"of {prev[0].name!r}: {prev[0].description!r}")
-    return len(prev), float(m.group(1))
+    ts = next((v for v in md.modelVariables if v.name == "Ts"), None)
+    if ts is None or ts.start is None:
+        raise ConfigError("SharedController: has kappa_preview_k inputs but no constant 'Ts' "
+                          "(the preview spacing)")
+    return len(prev), float(ts.start)
 
 
 def _plant_parameters(sc: Scenario, fmu_name: str, md: Any, base: Mapping[str, float]

@@ -179,9 +179,11 @@ def test_portmap_fits_the_fmu_and_the_horizon(fmu_path) -> None:
     assert sorted(fmu_inputs) == sorted(b.variable for b in pm.inputs)
     outs = {b.name for b in pm.outputs}
     assert {"T_assist", "LoHA", "LoSA", "mpc_status", "mpc_iterations", "solve_time"} <= outs
-    # harness.run reads the preview spacing from the first preview input's description
-    desc = next(v.description for v in md.modelVariables if v.name == "kappa_preview_1")
-    assert f"= {P.Ts:.3g} s ahead" in desc
+    # harness.run reads the horizon facts from the FMU's constants
+    const = {v.name: v for v in md.modelVariables if v.variability == "constant"}
+    assert int(const["N"].start) == P.N and float(const["Ts"].start) == P.Ts
+    assert float(const["Ts_ctrl"].start) == P.Ts_ctrl
+    assert all(v.causality == "local" and v.initial == "exact" for v in const.values())
 
 
 def test_runs_in_a_generic_importer(fmu_path) -> None:
