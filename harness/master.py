@@ -277,18 +277,48 @@ class Master:
                 c.src_unit in early and self._is_state_output(c.src_unit, c.src_port)
             )
 
-        plan0, plan1, plan2 = [], [], []
+        # Per-step plans, one per step residue modulo the lcm of the rates: only the units at a
+        # communication point appear, so the hot loop does no rate tests. Two calls are left
+        # out where they cannot change anything: a phase-0 read whose consumers are all idle at
+        # that step (the unit's phase-1 read gives the same state outputs), and a phase-3
+        # re-set of inputs whose late sources are idle (their buffer values did not move).
+        rate = {name: sysm.rate(name) for name in self.order}
+        period = math.lcm(*rate.values())
+        incoming = {name: [c for c in sysm.connections if c.dst_unit == name] for name in units}
+        early_for = {
+            name: [
+                c.dst_unit
+                for c in sysm.connections
+                if c.src_unit == name
+                and c not in self.delayed
+                and units[c.dst_unit].feedthrough
+                and pos[c.src_unit] >= pos[c.dst_unit]
+                and self._is_state_output(c.src_unit, c.src_port)
+            ]
+            for name in early
+        }
+        static = {}
         for name in self.order:
             u = units[name]
-            k = sysm.rate(name)
             lo, hi = span_of[name]
-            get = _getter(in_idx[name])
             ft = bool(u.feedthrough) and bool(u.inputs)
-            late = any(not final_at_phase1(c) for c in sysm.connections if c.dst_unit == name)
-            if name in early:
-                plan0.append((k, name, u, lo, hi))
-            plan1.append((k, name, u, ft, get, lo, hi))
-            plan2.append((k, name, u, (not ft or late) and bool(u.inputs), get, k * h))
+            late_src = {c.src_unit for c in incoming[name] if not final_at_phase1(c)}
+            static[name] = (u, lo, hi, ft, _getter(in_idx[name]), late_src)
+
+        def plans(r: int) -> tuple[list, list, list]:
+            active = [name for name in self.order if r % rate[name] == 0]
+            on = set(active)
+            p0, p1, p2 = [], [], []
+            for name in active:
+                u, lo, hi, ft, get, late_src = static[name]
+                if name in early and any(d in on for d in early_for[name]):
+                    p0.append((name, u, lo, hi))
+                p1.append((name, u, ft, get, lo, hi))
+                set_in = bool(u.inputs) and (not ft or any(s in on for s in late_src))
+                p2.append((name, u, set_in, get, rate[name] * h))
+            return p0, p1, p2
+
+        schedule: dict[int, tuple[list, list, list]] = {}
         view_index = {f"{u}.{n}": i for i, (u, n) in enumerate(out_list)}
         for i, (_u, n) in reversed(list(enumerate(out_list))):
             view_index[n] = i
@@ -313,19 +343,20 @@ class Master:
             isfinite = math.isfinite
             while True:
                 t = t0 + n * h
+                r = n % period
+                plan = schedule.get(r)
+                if plan is None:
+                    plan = schedule[r] = plans(r)
+                plan0, plan1, plan2 = plan
                 phase = "state outputs"
-                for k, current, u, lo, hi in plan0:
-                    if n % k:
-                        continue
+                for current, u, lo, hi in plan0:
                     u.update(t)
                     y = u.get_outputs()
                     if len(y) != hi - lo or not isfinite(sum(y)):
                         self._store(buf, lo, hi, y, current, t)
                     buf[lo:hi] = y
                 phase = "outputs"
-                for k, current, u, set_in, get, lo, hi in plan1:
-                    if n % k:
-                        continue
+                for current, u, set_in, get, lo, hi in plan1:
                     if set_in:
                         u.set_inputs(get(buf))
                     u.update(t)
@@ -342,9 +373,7 @@ class Master:
                 if n == n_end:
                     break
                 phase = "step"
-                for k, current, u, set_in, get, hk in plan2:  # noqa: B007 - read on error
-                    if n % k:
-                        continue
+                for current, u, set_in, get, hk in plan2:  # noqa: B007 - read on error
                     if set_in:
                         u.set_inputs(get(buf))
                     u.step(t, hk)
