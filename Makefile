@@ -16,9 +16,9 @@ setup: $(BIN)/python
 setup-test: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 
-# main job: build the FMUs, run the paper's scenarios (S1-S3 + the manual baseline of S2),
+# main job: build the FMUs, run the paper's scenarios (S1-S3, the manual baseline of S2, lane keeping),
 # then write the V&V report even when a requirement failed; the exit status is the run's.
-SCENARIOS := overtake_high_risk overtake_low_risk overtake_return overtake_low_risk_manual
+SCENARIOS := overtake_high_risk overtake_low_risk overtake_return overtake_low_risk_manual lane_keep_curve
 run: setup
 	$(BIN)/scmil build
 	status=0; $(BIN)/scmil run $(SCENARIOS) --out $(OUT) || status=$$?; \

@@ -44,6 +44,7 @@ from harness.traffic import TrafficUnit
 
 REPO = Path(__file__).resolve().parents[1]
 PLANT_UNITS = {"Vehicle": "vehicle", "Steering": "steering"}
+FMU_MODELS = ("Vehicle", "Steering", "SharedController")
 
 
 @dataclass
@@ -100,27 +101,38 @@ def _preview_grid(md: Any) -> tuple[int, float]:
     return len(prev), float(ts.start)
 
 
-def _plant_parameters(sc: Scenario, fmu_name: str, md: Any, base: Mapping[str, float]
-                      ) -> dict[str, float]:
+def _plant_parameters(sc: Scenario, fmu_name: str, md: Any, base: Mapping[str, float],
+                      aliases: Mapping[str, str]) -> dict[str, float]:
+    """Scenario overrides on top of ``base``; names may be FMU parameters or port-map aliases."""
     params = dict(base)
     known = {v.name for v in md.modelVariables if v.causality == "parameter"}
     for name, ov in sc.plant.get(fmu_name, {}).items():
-        if name not in known:
+        var = aliases.get(name, name)
+        if var not in known:
             raise ScenarioError(f"{sc.path}: plant.{fmu_name}.{name}: unknown parameter of "
                                 f"{fmu_name}.fmu; it has {', '.join(sorted(known))}")
-        start = params.get(name, _fmu_start(md, name))
+        start = params.get(name, _fmu_start(md, var))
         params[name] = ov.apply(start)
     return params
 
 
-def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None) -> Built:
-    """Units, connections and rates of the closed loop of ``sc``."""
+def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
+                 portmaps: Mapping[str, Path] | None = None) -> Built:
+    """Units, connections and rates of the closed loop of ``sc``.
+
+    ``fmu_paths`` / ``portmaps`` map a model name (Vehicle, Steering, SharedController) to its
+    FMU and port map; the defaults are the project's built FMUs and ``harness/portmaps/``. A
+    swapped-in FMU's map must alias the parameters the runner sets (Vehicle: x0, y0, psi0,
+    vx0, m) when the FMU names them differently.
+    """
     from harness.fmu_unit import FmuUnit
-    from harness.portmap import PORTMAP_DIR
+    from harness.portmap import PORTMAP_DIR, load_portmap
 
     if fmu_paths is None:
         from fmus.build import ensure_built
         fmu_paths = ensure_built()
+    maps = {m: Path((portmaps or {}).get(m, PORTMAP_DIR / f"{m}.toml")) for m in FMU_MODELS}
+    aliases = {m: load_portmap(p).parameters if p.is_file() else {} for m, p in maps.items()}
     unknown = sorted(set(sc.plant) - set(PLANT_UNITS))
     if unknown:
         raise ScenarioError(f"{sc.path}: plant.{unknown[0]}: unknown FMU; plant overrides "
@@ -129,17 +141,19 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None) -> B
     road = sc.road()
 
     def fmu(model: str, name: str, params: Mapping[str, float], step: float) -> FmuUnit:
-        pm = PORTMAP_DIR / f"{model}.toml"
+        pm = maps[model]
+        if model in (portmaps or {}) and not pm.is_file():
+            raise ConfigError(f"port map for {model} not found: {pm}")
         return FmuUnit(fmu_paths[model], name=name, portmap=pm if pm.is_file() else None,
                        parameters=params, step_size=step)
 
     from fmpy import read_model_description
-    mds = {m: read_model_description(str(fmu_paths[m])) for m in
-           ("Vehicle", "Steering", "SharedController")}
+    mds = {m: read_model_description(str(fmu_paths[m])) for m in FMU_MODELS}
     x0, y0, psi0 = road.to_global(sc.ego.s0, sc.ego.lateral_offset)
     veh_params = _plant_parameters(sc, "Vehicle", mds["Vehicle"], {
-        "x0": x0, "y0": y0, "psi0": psi0 + sc.ego.heading_error, "vx0": sc.ego.speed})
-    ste_params = _plant_parameters(sc, "Steering", mds["Steering"], {})
+        "x0": x0, "y0": y0, "psi0": psi0 + sc.ego.heading_error, "vx0": sc.ego.speed},
+        aliases["Vehicle"])
+    ste_params = _plant_parameters(sc, "Steering", mds["Steering"], {}, aliases["Steering"])
     ctl_md = mds["SharedController"]
     ctl_params = dict(sc.controller.parameters)
     ctl_params["controller_enabled"] = 1.0 if sc.controller.enabled else 0.0
@@ -161,8 +175,8 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None) -> B
     traffic = TrafficUnit(road, sc.traffic, s0_ego=sc.ego.s0, step_size=rates["traffic"])
     risk = RiskUnit(sc.traffic, ego_length=sc.ego.length, ego_width=sc.ego.width,
                     step_size=rates["risk"])
-    speed = SpeedUnit(sc.ego.target_speed, mass=veh_params.get(
-        "m", _fmu_start(mds["Vehicle"], "m")), kp=sc.ego.kp, ki=sc.ego.ki,
+    mass = veh_params.get("m", _fmu_start(mds["Vehicle"], aliases["Vehicle"].get("m", "m")))
+    speed = SpeedUnit(sc.ego.target_speed, mass=mass, kp=sc.ego.kp, ki=sc.ego.ki,
         follow_lead=sc.ego.follow_lead, t_gap=sc.ego.time_gap, step_size=rates["speed"])
     driver = DriverUnit(road, sc.driver, {v.id: v.length for v in sc.traffic},
                         step_size=rates["driver"])
@@ -203,13 +217,14 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None) -> B
 
 
 def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
-                      progress: Callable[[float, float], None] | None = None
+                      progress: Callable[[float, float], None] | None = None,
+                      portmaps: Mapping[str, Path] | None = None,
                       ) -> tuple[dict[str, Any], Built, str | None, float]:
     """Run ``sc``; returns (time series dict, built system, error text or None, wall time)."""
     from harness.master import Master, SimulationError
     from harness.recorder import Recorder
 
-    built = build_system(sc, fmu_paths)
+    built = build_system(sc, fmu_paths, portmaps)
     rec = Recorder(interval=sc.record_step)
     master = Master(built.system, recorder=rec, progress=progress, progress_every=1000)
     error = None
@@ -299,7 +314,8 @@ def write_results(sc: Scenario, out: Path, series: Mapping[str, Any], built: Bui
 
 
 def run_scenario(sc: Scenario, out_root: Path | None, fmu_paths: Mapping[str, Path] | None = None,
-                 progress: bool = False, figure: bool = True) -> RunResult:
+                 progress: bool = False, figure: bool = True,
+                 portmaps: Mapping[str, Path] | None = None) -> RunResult:
     """Simulate, judge and (when ``out_root`` is given) write the results of one scenario."""
     bar = None
     cb = None
@@ -313,7 +329,7 @@ def run_scenario(sc: Scenario, out_root: Path | None, fmu_paths: Mapping[str, Pa
             bar.n = round(t, 3)
             bar.refresh()
     try:
-        series, built, error, wall = simulate_scenario(sc, fmu_paths, cb)
+        series, built, error, wall = simulate_scenario(sc, fmu_paths, cb, portmaps)
     finally:
         if bar is not None:
             bar.n = bar.total if bar.n else bar.n
@@ -346,6 +362,22 @@ def _fmt(v: float | None) -> str:
     return f"{v:.4g}"
 
 
+def _model_paths(items: Sequence[str], option: str) -> dict[str, Path]:
+    """``["Vehicle=my.fmu", ...]`` -> ``{"Vehicle": Path("my.fmu")}``, every file checked."""
+    out: dict[str, Path] = {}
+    for item in items:
+        model, sep, path = item.partition("=")
+        if not sep or not path:
+            raise ConfigError(f"{option} {item!r}: expected MODEL=PATH")
+        if model not in FMU_MODELS:
+            raise ConfigError(f"{option} {item!r}: unknown model {model!r}; one of "
+                              f"{', '.join(FMU_MODELS)}")
+        if not Path(path).is_file():
+            raise ConfigError(f"{option} {item!r}: no such file {path}")
+        out[model] = Path(path)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="scmil run", description=__doc__.split("\n")[0])
     ap.add_argument("scenarios", nargs="+", metavar="SCENARIO",
@@ -353,20 +385,29 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("results"), help="results folder")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("--no-figure", action="store_true", help="skip figure4.png")
+    ap.add_argument("--fmu", action="append", default=[], metavar="MODEL=PATH",
+                    help=f"use this FMU for MODEL ({', '.join(FMU_MODELS)}), e.g. a third-party "
+                         "vehicle; repeatable")
+    ap.add_argument("--portmap", action="append", default=[], metavar="MODEL=MAP",
+                    help="port map (TOML) for MODEL; a swapped-in FMU needs one unless its "
+                         "variables carry the canonical names; repeatable")
     args = ap.parse_args(argv)
     try:
+        fmu_over = _model_paths(args.fmu, "--fmu")
+        portmaps = _model_paths(args.portmap, "--portmap")
         scenarios = [load_scenario(p) for p in args.scenarios]
     except (ScenarioError, ConfigError) as e:
         print(f"scmil run: {e}", file=sys.stderr)
         return 2
     from fmus.build import ensure_built
-    fmu_paths = ensure_built()
+    own = [m for m in FMU_MODELS if m not in fmu_over]
+    fmu_paths = {**(ensure_built(own) if own else {}), **fmu_over}
     results = []
     status = 0
     for sc in scenarios:
         try:
             r = run_scenario(sc, args.out, fmu_paths, progress=not args.no_progress,
-                             figure=not args.no_figure)
+                             figure=not args.no_figure, portmaps=portmaps)
         except (ScenarioError, ConfigError) as e:
             print(f"scmil run: {e}", file=sys.stderr)
             return 2
