@@ -91,6 +91,17 @@ def read_profile_csv(path: str | Path) -> tuple[list[float], dict[str, list[floa
     return times, cols
 
 
+def piecewise_linear(points: Sequence[tuple[float, float]], t: float) -> float:
+    """Value at ``t`` of breakpoints ``[(t0, v0), (t1, v1), ...]`` (increasing times): linear
+    between them, held before the first and after the last."""
+    if t <= points[0][0]:
+        return points[0][1]
+    for (t0, v0), (t1, v1) in zip(points, points[1:], strict=False):
+        if t <= t1:
+            return v0 + (v1 - v0) * (t - t0) / (t1 - t0)
+    return points[-1][1]
+
+
 class ProfileUnit(PythonUnit):
     """Outputs ``columns`` as functions of time (no inputs, no feedthrough)."""
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from harness.profile_unit import piecewise_linear
 from harness.unit import Port, PythonUnit
 
 
@@ -58,13 +59,7 @@ class SpeedUnit(PythonUnit):
         self._fx_unsat = 0.0
 
     def v_target(self, t: float) -> float:
-        prof = self.target
-        if t <= prof[0][0]:
-            return prof[0][1]
-        for (t0, v0), (t1, v1) in zip(prof, prof[1:], strict=False):
-            if t <= t1:
-                return v0 + (v1 - v0) * (t - t0) / (t1 - t0)
-        return prof[-1][1]
+        return piecewise_linear(self.target, t)
 
     def initialize(self, t0: float) -> None:
         self._i = 0.0

@@ -12,6 +12,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from harness.profile_unit import piecewise_linear
 from harness.road import Road
 from harness.unit import Port, PythonUnit
 
@@ -29,13 +30,7 @@ class TrafficVehicle:
     width: float = 1.85
 
     def speed(self, t: float) -> float:
-        prof = self.speed_profile
-        if t <= prof[0][0]:
-            return prof[0][1]
-        for (t0, v0), (t1, v1) in zip(prof, prof[1:], strict=False):
-            if t <= t1:
-                return v0 + (v1 - v0) * (t - t0) / (t1 - t0)
-        return prof[-1][1]
+        return piecewise_linear(self.speed_profile, t)
 
     def distance(self, t0: float, t1: float) -> float:
         """Arc length travelled between ``t0`` and ``t1`` (exact for the linear profile)."""
