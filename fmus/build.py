@@ -149,6 +149,16 @@ def _compiler() -> list[str]:
     raise BuildError("no C compiler found: install gcc/clang or set $CC")
 
 
+def compiler_version() -> str | None:
+    """First line of ``$CC --version`` (the compiler the build uses), None if there is none."""
+    try:
+        cmd = _compiler()
+        out = subprocess.run([*cmd, "--version"], capture_output=True, text=True, timeout=20)
+    except (BuildError, OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.splitlines()[0].strip() if out.returncode == 0 and out.stdout else None
+
+
 def _sha_short(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:12]
 

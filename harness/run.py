@@ -273,6 +273,9 @@ def _versions() -> dict[str, str | None]:
             out[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
             out[pkg] = None
+    from fmus.build import compiler_version
+
+    out["compiler"] = compiler_version()
     return out
 
 

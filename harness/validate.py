@@ -26,7 +26,6 @@ import math
 import platform
 import re
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
@@ -224,7 +223,9 @@ def check_environment() -> Section:
                         measured=have, limit=f"≥ {minimum}" if minimum else "any",
                         status="pass" if ok else "fail",
                         reason="" if ok else f"{name} {have} is older than {minimum}"))
-    cc = _compiler_version()
+    from fmus.build import compiler_version
+
+    cc = compiler_version()
     rows.append(Row(id="ENV-CC", text="C compiler available (builds the FMUs)",
                     measured=cc or "none", limit="found", status="pass" if cc else "fail",
                     reason="" if cc else "no cc/gcc/clang on PATH and $CC unset"))
@@ -244,20 +245,6 @@ def check_environment() -> Section:
 
 def _version_tuple(v: str) -> tuple[int, ...]:
     return tuple(int(p) for p in re.findall(r"\d+", v)[:3])
-
-
-def _compiler_version() -> str | None:
-    try:
-        from fmus.build import _compiler
-
-        cmd = _compiler()
-    except Exception:
-        return None
-    try:
-        out = subprocess.run([*cmd, "--version"], capture_output=True, text=True, timeout=20)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.splitlines()[0].strip() if out.returncode == 0 and out.stdout else None
 
 
 def check_fmu_validation(paths: Mapping[str, Path]) -> Section:
