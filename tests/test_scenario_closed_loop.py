@@ -107,6 +107,7 @@ def test_scmil_run_writes_results_and_the_baseline(built_fmus, tmp_path: Path) -
     assert all(len(f["sha256"]) == 64 and f["guid"] for f in run["fmus"].values())
     assert run["parameters"]["SharedController"]["w_T"] == 0.7
     assert "commit" in run["git"] and "dirty" in run["git"] and run["completed"] is True
+    assert run["versions"]["fmpy"] and run["versions"]["casadi"] and run["versions"]["compiler"]
     header = (d / "timeseries.csv").read_text().split("\n", 1)[0].split(",")
     for col in ("time", "x", "y", "psi", "vx", "vy", "r", "ax", "ay", "Fyf", "Fx", "theta",
                 "omega", "delta", "T_driver", "T_assist", "e_y", "e_psi", "kappa", "ttc_left",
