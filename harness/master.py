@@ -264,6 +264,16 @@ class Master:
                     idx.append(len(buf))
                     buf.append(sysm.fixed.get((name, p.name), float(p.start)))
             in_idx[name] = idx
+        # A delayed input is read in phase 1 from a snapshot of its source taken at the start of
+        # the base step, i.e. the source's previous evaluation, whatever the evaluation order;
+        # stepping (phase 3) gets the current value like every other input.
+        snap: list[tuple[int, int]] = []  # (snapshot slot, source slot)
+        in_idx1 = {name: list(idx) for name, idx in in_idx.items()}
+        for c in self.delayed:
+            k = [p.name for p in units[c.dst_unit].inputs].index(c.dst_port)
+            snap.append((len(buf), in_idx[c.dst_unit][k]))
+            in_idx1[c.dst_unit][k] = len(buf)
+            buf.append(buf[in_idx[c.dst_unit][k]])
         rec = self.recorder
         rec.bind(out_list, list(range(n_out)), h, n_end)
         pos = {n: i for i, n in enumerate(self.order)}
@@ -303,17 +313,18 @@ class Master:
             lo, hi = span_of[name]
             ft = bool(u.feedthrough) and bool(u.inputs)
             late_src = {c.src_unit for c in incoming[name] if not final_at_phase1(c)}
-            static[name] = (u, lo, hi, ft, _getter(in_idx[name]), late_src)
+            static[name] = (u, lo, hi, ft, _getter(in_idx1[name]), _getter(in_idx[name]),
+                            late_src)
 
         def plans(r: int) -> tuple[list, list, list]:
             active = [name for name in self.order if r % rate[name] == 0]
             on = set(active)
             p0, p1, p2 = [], [], []
             for name in active:
-                u, lo, hi, ft, get, late_src = static[name]
+                u, lo, hi, ft, get1, get, late_src = static[name]
                 if name in early and any(d in on for d in early_for[name]):
                     p0.append((name, u, lo, hi))
-                p1.append((name, u, ft, get, lo, hi))
+                p1.append((name, u, ft, get1, lo, hi))
                 set_in = bool(u.inputs) and (not ft or any(s in on for s in late_src))
                 p2.append((name, u, set_in, get, rate[name] * h))
             return p0, p1, p2
@@ -348,6 +359,8 @@ class Master:
                 if plan is None:
                     plan = schedule[r] = plans(r)
                 plan0, plan1, plan2 = plan
+                for d, src in snap:
+                    buf[d] = buf[src]
                 phase = "state outputs"
                 for current, u, lo, hi in plan0:
                     u.update(t)

@@ -171,6 +171,25 @@ def test_explicit_delay_is_honoured_and_self_loop_is_broken():
     assert [str(x) for x in m.delayed] == ["B.y -> C.u (delayed)"]
 
 
+def test_explicit_delay_holds_when_the_source_is_evaluated_first():
+    """No loop forces the order here: A comes first, yet B must see A's previous value."""
+    clock = Integrator("A")  # x_n = n * h with u = 1
+    b = Affine("B", 1.0)
+    sysm = System([clock, b], [Connection("A", "x", "B", "u", delayed=True)])
+    sysm.fix("A.u", 1.0)
+    m = Master(sysm)
+    assert m.order == ["A", "B"]
+    rec = m.run(0.01)
+    x, y = np.asarray(rec["x"]), np.asarray(rec["B.y"])
+    np.testing.assert_allclose(y[1:], x[:-1], rtol=0, atol=1e-15)  # one step late
+    assert y[0] == x[0]  # at t0: the source's output after initialization
+    # without the delay B follows A at once
+    plain = System([Integrator("A"), Affine("B", 1.0)], [("A.x", "B.u")])
+    plain.fix("A.u", 1.0)
+    rec2 = Master(plain).run(0.01)
+    np.testing.assert_array_equal(np.asarray(rec2["B.y"]), np.asarray(rec2["x"]))
+
+
 class Plant(PythonUnit):
     """State x (x' = u), outputs x (state output) and z = x + 2 u (feedthrough on u)."""
 
