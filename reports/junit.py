@@ -19,7 +19,7 @@ SCHEMA = Path(__file__).with_name("schemas") / "junit.xsd"
 class Case:
     name: str
     classname: str
-    status: str  # pass | fail | n/a
+    status: str  # pass | fail | error (could not be run to its end) | n/a
     message: str = ""
     details: str = ""
 
@@ -34,13 +34,14 @@ class Suite:
 def to_xml(suites: list[Suite], name: str = "scmil") -> ET.ElementTree:
     stamp = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%S")
     root = ET.Element("testsuites", name=name)
-    totals = {"tests": 0, "failures": 0, "skipped": 0}
+    totals = {"tests": 0, "failures": 0, "errors": 0, "skipped": 0}
     for suite in suites:
         n_fail = sum(c.status == "fail" for c in suite.cases)
+        n_err = sum(c.status == "error" for c in suite.cases)
         n_skip = sum(c.status == "n/a" for c in suite.cases)
         el = ET.SubElement(root, "testsuite", name=suite.name, tests=str(len(suite.cases)),
-                           failures=str(n_fail), errors="0", skipped=str(n_skip), time="0",
-                           timestamp=stamp)
+                           failures=str(n_fail), errors=str(n_err), skipped=str(n_skip),
+                           time="0", timestamp=stamp)
         if suite.properties:
             props = ET.SubElement(el, "properties")
             for k, v in suite.properties.items():
@@ -51,14 +52,18 @@ def to_xml(suites: list[Suite], name: str = "scmil") -> ET.ElementTree:
             if case.status == "fail":
                 f = ET.SubElement(tc, "failure", message=case.message, type="RequirementFailed")
                 f.text = case.details or case.message
+            elif case.status == "error":
+                e = ET.SubElement(tc, "error", message=case.message, type="RunAborted")
+                e.text = case.details or case.message
             elif case.status == "n/a":
                 ET.SubElement(tc, "skipped", message=case.message)
         totals["tests"] += len(suite.cases)
         totals["failures"] += n_fail
+        totals["errors"] += n_err
         totals["skipped"] += n_skip
     root.set("tests", str(totals["tests"]))
     root.set("failures", str(totals["failures"]))
-    root.set("errors", "0")
+    root.set("errors", str(totals["errors"]))
     root.set("skipped", str(totals["skipped"]))
     root.set("time", "0")
     ET.indent(root)

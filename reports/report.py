@@ -106,6 +106,10 @@ def traceability(run: Mapping[str, Any]) -> list[tuple[str, list[tuple[str, str]
     return groups
 
 
+RUN_ID = "RUN"
+RUN_TEXT = "The simulation ran to its end (no unit failed)"
+
+
 def _lane_width(run: Mapping[str, Any]) -> float:
     """The road's lane width from run.json (scenario or parameters), else the default."""
     for key, value in flatten({"scenario": run.get("scenario") or {},
@@ -126,6 +130,10 @@ def scenario_section(res: ScenarioResult, workdir: Path) -> Section:
     rows = [Row.from_verdict(v) for v in res.verdicts]
     for r in rows:
         r.evidence += f" from {res.stem}/timeseries.csv"
+    if res.run_error:
+        rows.insert(0, Row(id=RUN_ID, text=RUN_TEXT, measured="aborted", limit="completed",
+                           status="fail", reason=res.run_error,
+                           evidence=f"completed/error in {res.stem}/run.json"))
     return Section(
         anchor=res.stem, title=f"Scenario {res.stem}", rows=rows, notes=res.notes,
         images=[Image.from_png(fig4, "Figure-4 layout: torques, LoHA/LoSA, lateral error, "
@@ -162,6 +170,9 @@ def junit_suites(results: list[ScenarioResult], uncovered: Section | None) -> li
             cases.append(Case(name=f"{v.id}: {v.text}", classname=f"scmil.{res.stem}",
                               status="pass" if v.passed else "fail", message=msg,
                               details=details))
+        if res.run_error:
+            cases.insert(0, Case(name=f"{RUN_ID}: {RUN_TEXT}", classname=f"scmil.{res.stem}",
+                                 status="error", message=res.run_error))
         props = {re.sub(r"\W+", "_", k.split(" (")[0]).strip("_").lower(): v
                  for k, v in traceability(res.run)[0][1]}
         suites.append(Suite(name=res.stem, cases=cases, properties=props))
@@ -178,7 +189,7 @@ def summary(results: list[ScenarioResult], uncovered: Section | None, results_di
         "results": str(results_dir),
         "generated": datetime.now(UTC).isoformat(timespec="seconds"),
         "passed": all(r.passed for r in results),
-        "scenarios": {r.stem: {"passed": r.passed,
+        "scenarios": {r.stem: {"passed": r.passed, "run_error": r.run_error,
                                "metrics": {k: (v if math.isfinite(v) else None)
                                            for k, v in r.metrics.items()},
                                "verdicts": [v.to_dict() for v in r.verdicts],
@@ -230,7 +241,8 @@ def main(argv: list[str] | None = None) -> int:
         ok = sum(v["passed"] for v in sc["verdicts"])
         failed = [v["id"] for v in sc["verdicts"] if not v["passed"]]
         print(f"{stem}: {ok}/{n} requirements passed"
-              + (f" (failed: {', '.join(failed)})" if failed else ""))
+              + (f" (failed: {', '.join(failed)})" if failed else "")
+              + (f"; RUN ABORTED: {sc['run_error']}" if sc["run_error"] else ""))
     if data["not_covered"]:
         print(f"not covered by these results: {', '.join(data['not_covered'])}")
     print(f"report: {paths['html']}")

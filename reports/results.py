@@ -46,8 +46,17 @@ class ScenarioResult:
         return self.folder / "timeseries.csv"
 
     @property
+    def run_error(self) -> str | None:
+        """Why the run stopped early (run.json ``completed`` false or ``error``), else None."""
+        if self.run.get("completed") is False or self.run.get("error"):
+            return str(self.run.get("error") or "no reason recorded")
+        return None
+
+    @property
     def passed(self) -> bool:
-        return all(v.passed for v in self.verdicts)
+        """Every requirement met *and* the run completed: verdicts on a partial time series of
+        an aborted run never make a pass."""
+        return self.run_error is None and all(v.passed for v in self.verdicts)
 
 
 def scenario_folders(results_dir: str | Path) -> list[Path]:

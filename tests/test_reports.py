@@ -261,5 +261,17 @@ def test_incomplete_run_is_noted(tmp_path: Path) -> None:
     data = json.loads(p.read_text())
     data.update(completed=False, error="SimulationError: vehicle.vx not finite at t = 3.2 s")
     p.write_text(json.dumps(data))
-    html = report.write_report(root, tmp_path / "o")["html"].read_text(encoding="utf-8")
+    paths = report.write_report(root, tmp_path / "o")
+    html = paths["html"].read_text(encoding="utf-8")
     assert "the run did not complete: SimulationError: vehicle.vx not finite" in html
+    # an aborted run never passes, whatever its partial verdicts say
+    summary = json.loads(paths["summary"].read_text())
+    assert summary["passed"] is False
+    assert summary["scenarios"]["overtake_low_risk"]["run_error"].startswith("SimulationError")
+    assert report.main([str(root), "--out", str(tmp_path / "o2"), "--strict"]) == 1
+    validate_junit(paths["junit"])
+    suite = ET.parse(paths["junit"]).getroot().find("testsuite")
+    assert suite.get("errors") == "1"
+    err = suite.find("testcase/error")
+    assert err is not None and "vehicle.vx not finite" in err.get("message")
+    assert '<td class="id">RUN</td>' in html and "The simulation ran to its end" in html
