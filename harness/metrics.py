@@ -71,6 +71,30 @@ def _longest_run(t: np.ndarray, cond: np.ndarray) -> float:
     return float(best)
 
 
+def _longest_hold(t: np.ndarray, x: np.ndarray, lo: float, hi: float, band: float) -> float:
+    """Longest time ``x`` stays inside [lo, hi] *and* within a ``band``-wide level (max - min
+    <= band): a held intermediate step, which a ramp through [lo, hi] is not."""
+    dt = _durations(t)
+    inside = (x >= lo) & (x <= hi)
+    best = 0.0
+    i = 0
+    n = len(x)
+    while i < n:
+        if not inside[i]:
+            i += 1
+            continue
+        j = i  # widest window [i, j] inside the range whose spread stays within the band
+        x_min = x_max = x[i]
+        while j + 1 < n and inside[j + 1]:
+            x_min, x_max = min(x_min, x[j + 1]), max(x_max, x[j + 1])
+            if x_max - x_min > band:
+                break
+            j += 1
+        best = max(best, float(np.sum(dt[i : j + 1])))
+        i += 1
+    return best
+
+
 def _max_rise(x: np.ndarray) -> float:
     """Largest rise above the running minimum (how much a falling signal went back up)."""
     if len(x) == 0:
@@ -148,6 +172,7 @@ def compute_metrics(
         else:
             out["losa_max_rise"] = _max_rise(lw)
         out["losa_mid_duration"] = _longest_run(tw, (lw >= 0.3) & (lw <= 0.7))
+        out["losa_step_duration"] = _longest_hold(tw, lw, 0.3, 0.7, band=0.1)
         out["losa_transition_duration"] = float(np.sum(_durations(tw)[(lw > 0.2) & (lw < 0.8)]))
     if "LoHA" in s and m.any():
         out["loha_max"] = float(np.max(s["LoHA"][m]))

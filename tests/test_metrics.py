@@ -41,12 +41,26 @@ def test_low_risk_shape_step_rise_and_final_values() -> None:
     # 0.3 <= LoSA <= 0.7 from 2.8 (0.7 on the first ramp) to 4.0 (0.3 on the second)
     lo, hi = 2.5 + 0.5 * (1 - 0.7) / 0.5, 3.8 + 0.5 * (0.5 - 0.3) / 0.5
     assert m["losa_mid_duration"] == pytest.approx(hi - lo, abs=2 * DT)
+    # the held step: 0.5 from 3.0 to 3.8 s plus the 0.05 s of each ramp inside [0.45, 0.55]
+    # (the 0.53 bump stays inside that +-0.05 level)
+    assert m["losa_step_duration"] == pytest.approx(0.9, abs=2 * DT)
     assert m["ay_abs_max"] == pytest.approx(2.5)
     assert m["t_driver_abs_max"] == pytest.approx(4.5)
     assert m["left_lane_offset_final"] == pytest.approx(0.1)
     assert m["e_y_abs_final"] == pytest.approx(3.6)
     assert math.isnan(m["recovery_time_0p3"])  # no release: not applicable
     assert m["mpc_failed_steps"] == 0.0
+
+
+def test_a_ramp_through_the_band_is_no_step() -> None:
+    s = _series()
+    t = s["time"]
+    s["intention"][t >= 2.0] = 1.0
+    s["LoSA"] = np.interp(t, [0, 2.5, 3.5, 10], [1, 1, 0.0, 0.0])  # 1 /s, no plateau
+    m = compute_metrics(s, lane_width=3.5)
+    assert m["losa_mid_duration"] == pytest.approx(0.4, abs=2 * DT)  # the band alone is crossed
+    # only a 0.1-wide level counts: 0.1 of LoSA at 1 /s is 0.1 s
+    assert m["losa_step_duration"] == pytest.approx(0.1, abs=2 * DT)
 
 
 def test_high_risk_rise_release_recovery_and_failures() -> None:

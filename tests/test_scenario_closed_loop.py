@@ -59,7 +59,7 @@ def test_s2_authority_goes_to_the_driver_and_the_car_changes_lane(nominal) -> No
     m = nominal["overtake_low_risk"].metrics
     s = nominal["overtake_low_risk"].series
     assert m["losa_initial"] >= 0.95 and m["losa_final"] <= 0.05
-    assert m["losa_mid_duration"] >= 0.3 and m["losa_max_rise"] <= 0.05
+    assert m["losa_step_duration"] >= 0.3 and m["losa_max_rise"] <= 0.05
     assert m["t_driver_abs_max"] <= 6.0 and m["ay_abs_max"] <= 3.0
     assert m["left_lane_offset_final"] <= 0.3
     assert min(s["ttc_left"]) > 6.0  # no one in the left lane: low risk throughout
