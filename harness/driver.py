@@ -37,7 +37,6 @@ change is abandoned (target back to the ego lane, pending events dropped) and af
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from harness.road import Road
@@ -267,11 +266,3 @@ class DriverUnit(PythonUnit):
             else:
                 self._hands = min(1.0, (since - p.release_hold) / max(p.regrip_time, 1e-9))
 
-
-def driver_event_vehicles(events: Sequence[DriverEvent]) -> list[str]:
-    """Names of the vehicles the events refer to, in first-use order."""
-    out: list[str] = []
-    for ev in events:
-        if ev.vehicle and ev.vehicle not in out:
-            out.append(ev.vehicle)
-    return out

@@ -221,8 +221,7 @@ class RoadUnit(PythonUnit):
 
     ``kappa_preview_k`` is the path curvature ``k * preview_dt`` seconds ahead at the current
     speed (``s + vx * k * preview_dt``), the known disturbance of the controller's prediction.
-    ``lane_offset`` is the lateral position from the ego-lane centre (= ``e_y``), ``lane_index``
-    the lane the ego's reference point is in.
+    ``lane_index`` is the lane the ego's reference point is in (0 = ego lane).
     """
 
     feedthrough = True

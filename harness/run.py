@@ -12,7 +12,7 @@ Per scenario it writes ``DIR/<stem>/timeseries.csv`` (every output of every unit
 names), ``metrics.json`` (metrics, verdicts, passed; for a scenario with a manual baseline run
 in the same invocation, the baseline's metrics under ``"baseline"``), ``run.json`` (provenance)
 and ``figure4.png``. The exit status is 1 when a requirement fails or a run fails (its partial
-results are kept), 2 for a bad scenario file or command line.
+results are kept), 2 for a bad scenario file or command line (the call's other scenarios still run).
 """
 
 from __future__ import annotations
@@ -411,9 +411,10 @@ def main(argv: list[str] | None = None) -> int:
         try:
             r = run_scenario(sc, args.out, fmu_paths, progress=not args.no_progress,
                              figure=not args.no_figure, portmaps=portmaps)
-        except (ScenarioError, ConfigError) as e:
+        except (ScenarioError, ConfigError) as e:  # this one cannot be built: run the rest
             print(f"scmil run: {e}", file=sys.stderr)
-            return 2
+            status = 2
+            continue
         results.append(r)
         mark = "PASS" if r.passed else "FAIL"
         print(f"{mark} {sc.stem}: {len(r.verdicts)} requirement(s), "
@@ -425,7 +426,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {flag} {v.id:<18} {v.metric:<26} {_fmt(v.measured):>10}  "
                   f"(required {v.limit_text()})")
         if not r.passed:
-            status = 1
+            status = max(status, 1)
     add_baselines(results)
     return status
 

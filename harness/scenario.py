@@ -501,12 +501,12 @@ def load_scenario(path: str | Path, catalogue: Mapping[str, Any] | None = None) 
         k: c.number(rates_raw, k, "rates", dv, lo=base_step * (1 - 1e-9), hi=1.0)
         for k, dv in DEFAULT_RATES.items()
     }
-    for k, v in rates.items():
+    record_step = c.number(sc, "record_step", "scenario", 0.01, lo=base_step, hi=1.0)
+    for key, v in [*((f"rates.{k}", v) for k, v in rates.items()),
+                   ("scenario.record_step", record_step)]:
         n = v / base_step
         if abs(n - round(n)) > 1e-6 * n:
-            raise c.err(
-                f"rates.{k}", f"{v:g} s is not an integer multiple of the base step {base_step:g} s"
-            )
+            raise c.err(key, f"{v:g} s is not an integer multiple of the base step {base_step:g} s")
 
     met = c.table(data.get("metrics", {}), "metrics", {"window", "settle_time"})
     window = c.string(met, "window", "metrics", "all", METRIC_WINDOWS)
@@ -536,5 +536,5 @@ def load_scenario(path: str | Path, catalogue: Mapping[str, Any] | None = None) 
         metrics_window=window,
         settle_time=settle,
         baseline_for=baseline_for,
-        record_step=c.number(sc, "record_step", "scenario", 0.01, lo=base_step, hi=1.0),
+        record_step=record_step,
     )

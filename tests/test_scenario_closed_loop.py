@@ -139,6 +139,11 @@ def test_scmil_run_refuses_a_bad_scenario(tmp_path: Path, capsys) -> None:
     assert main([str(bad), "--out", str(tmp_path), "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "plant.Vehicle.mass_kg" in err and "unknown parameter" in err
+    # one scenario that cannot be built does not stop the others of the same call
+    out = tmp_path / "out"
+    rc = main([str(bad), "lane_keep_curve", "--out", str(out), "--no-progress", "--no-figure"])
+    assert rc == 2 and not (out / "bad").exists()
+    assert json.loads((out / "lane_keep_curve" / "metrics.json").read_text())["passed"] is True
 
 
 def test_a_failing_run_keeps_its_partial_results(built_fmus, tmp_path: Path,

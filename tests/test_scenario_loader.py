@@ -77,6 +77,8 @@ def test_minimal_file_and_defaults(tmp_path: Path) -> None:
     ("length = 500.0", "length = -1.0", "road.segment[1].length", "out of range"),
     ("[road]\n", "[rates]\ndriver = 0.0025\n[road]\n", "rates.driver",
      "not an integer multiple"),
+    ("duration = 5.0", "duration = 5.0\nrecord_step = 0.0015", "scenario.record_step",
+     "not an integer multiple"),
     ('action = "lane_change"', 'action = "jump"', "driver.event[1].action", "not one of"),
     ("speed = 15.0", "speed = [[0.0, 15.0], [0.0, 16.0]]", "traffic[1].speed[1]",
      "times must increase"),
