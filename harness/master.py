@@ -58,9 +58,8 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
-from operator import itemgetter
 
-from harness.recorder import Recorder
+from harness.recorder import Recorder, gather
 from harness.system import ConfigError, Connection, System
 from harness.unit import Unit
 
@@ -83,16 +82,6 @@ class SimulationError(RuntimeError):
         self.signal = signal
         self.time = time
         self.recorder = recorder
-
-
-def _getter(idx: Sequence[int]) -> Callable[[list[float]], Sequence[float]]:
-    """Fast gather of ``buf[i] for i in idx`` as a tuple (itemgetter needs >= 2 indices)."""
-    if len(idx) == 0:
-        return lambda buf: ()
-    if len(idx) == 1:
-        j = idx[0]
-        return lambda buf: (buf[j],)
-    return itemgetter(*idx)
 
 
 class SignalView(Mapping[str, float]):
@@ -313,7 +302,7 @@ class Master:
             lo, hi = span_of[name]
             ft = bool(u.feedthrough) and bool(u.inputs)
             late_src = {c.src_unit for c in incoming[name] if not final_at_phase1(c)}
-            static[name] = (u, lo, hi, ft, _getter(in_idx1[name]), _getter(in_idx[name]),
+            static[name] = (u, lo, hi, ft, gather(in_idx1[name]), gather(in_idx[name]),
                             late_src)
 
         def plans(r: int) -> tuple[list, list, list]:

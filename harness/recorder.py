@@ -12,13 +12,23 @@ time; a failed run leaves the rows recorded so far, so partial results are never
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from operator import itemgetter
 from pathlib import Path
 
 import numpy as np
 
 from harness.system import ConfigError
+
+
+def gather(idx: Sequence[int]) -> Callable[[Sequence[float]], Sequence[float]]:
+    """Fast ``tuple(buf[i] for i in idx)`` (itemgetter needs at least two indices)."""
+    if len(idx) == 0:
+        return lambda buf: ()
+    if len(idx) == 1:
+        j = idx[0]
+        return lambda buf: (buf[j],)
+    return itemgetter(*idx)
 
 
 class Recorder:
@@ -94,14 +104,7 @@ class Recorder:
         self.data = np.full((n_rows, len(chosen)), math.nan)
         self.n = 0
         self.complete = False
-        idx = [index[i] for i in chosen]
-        if len(idx) == 0:
-            self._getter = lambda buf: ()
-        elif len(idx) == 1:
-            j = idx[0]
-            self._getter = lambda buf: (buf[j],)
-        else:
-            self._getter = itemgetter(*idx)
+        self._getter = gather([index[i] for i in chosen])
 
     def record(self, t: float, buf: Sequence[float]) -> None:
         n = self.n
