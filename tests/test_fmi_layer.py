@@ -223,6 +223,56 @@ def test_logging_categories(plant_fmus, open_fmu):
     assert "noSuchCategory" in s.callbacks.messages(fmi2Error)[-1]
 
 
+def _logging_instance(path: Path, name: str = "log") -> tuple[FMU2Slave, CapturingCallbacks]:
+    """An instance created with loggingOn = True (make_slave instantiates with logging off)."""
+    md = read_model_description(str(path))
+    fmu = FMU2Slave(
+        guid=md.guid,
+        unzipDirectory=unzipped(path),
+        modelIdentifier=md.coSimulation.modelIdentifier,
+        instanceName=name,
+    )
+    cb = CapturingCallbacks()
+    fmu.instantiate(callbacks=cb.struct, loggingOn=True)
+    return fmu, cb
+
+
+def _events(cb: CapturingCallbacks) -> list[str]:
+    return [r.message for r in cb.records if r.category == "logEvents"]
+
+
+def test_debug_logging_with_categories_logs_only_those(plant_fmus):
+    """FMI 2.0 fmi2SetDebugLogging: loggingOn with categories logs ONLY those categories (also
+    after loggingOn = True at instantiate, which enabled all); loggingOn = False switches debug
+    logging off; a refused call changes nothing; errors always reach the logger."""
+    fmu, cb = _logging_instance(plant_fmus["Steering"])
+    try:
+        assert any("fmi2Instantiate" in m for m in _events(cb))  # all categories on
+        cb.records.clear()
+        fmu.setDebugLogging(True, ["logStatusWarning"])
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        assert _events(cb) == []
+        with pytest.raises(FMICallException):
+            fmu.setDebugLogging(True, ["logEvents", "noSuchCategory"])
+        fmu.reset()
+        assert _events(cb) == []  # the refused call did not switch logEvents on
+        fmu.setDebugLogging(True, ["logEvents"])
+        fmu.reset()
+        assert _events(cb) == ["fmi2Reset: start values restored"]
+        fmu.setDebugLogging(True, [])  # no categories: everything
+        fmu.setDebugLogging(False, ["logStatusWarning"])  # debug logging off, whatever is listed
+        cb.records.clear()
+        fmu.reset()
+        assert _events(cb) == []
+        with pytest.raises(FMICallException):
+            fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.01)
+        assert "fmi2DoStep: not allowed in state instantiated" in cb.messages(fmi2Error)
+    finally:
+        fmu.freeInstance()
+
+
 def test_simulate_fmu_runs_steering(plant_fmus):
     inp = np.array(
         [(0.0, 1.0, 0.0, 0.0), (1.0, 1.0, 0.0, 0.0)],

@@ -295,16 +295,13 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
                                const fmi2String categories[]) {
     Instance *inst = (Instance *)c;
     if (!allowed(inst, "fmi2SetDebugLogging", ALL_STATES & ~ST_FATAL)) return fmi2Error;
-    inst->logging_on = loggingOn ? 1 : 0;
-    if (nCategories == 0) {
-        for (int k = 0; k < N_CATEGORIES; k++) inst->category_on[k] = inst->logging_on;
-        return fmi2OK;
-    }
+    /* Check every name first so that a refused call changes nothing. */
+    int listed[N_CATEGORIES] = {0};
     for (size_t i = 0; i < nCategories; i++) {
         int found = 0;
         for (int k = 0; k < N_CATEGORIES; k++) {
             if (categories[i] && strcmp(categories[i], CATEGORY_NAMES[k]) == 0) {
-                inst->category_on[k] = inst->logging_on;
+                listed[k] = 1;
                 found = 1;
             }
         }
@@ -314,6 +311,12 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
             return fmi2Error;
         }
     }
+    /* FMI 2.0: loggingOn with nCategories = 0 logs everything, with nCategories > 0 ONLY the
+     * listed categories (the others are switched off); loggingOn = false switches debug logging
+     * off whatever is listed. Errors reach the importer in any case (vlog). */
+    inst->logging_on = loggingOn ? 1 : 0;
+    for (int k = 0; k < N_CATEGORIES; k++)
+        inst->category_on[k] = inst->logging_on && (nCategories == 0 || listed[k]);
     return fmi2OK;
 }
 
