@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import subprocess
 import sys
 from ctypes import byref
 from pathlib import Path
@@ -271,6 +272,47 @@ def test_debug_logging_with_categories_logs_only_those(plant_fmus):
         assert "fmi2DoStep: not allowed in state instantiated" in cb.messages(fmi2Error)
     finally:
         fmu.freeInstance()
+
+
+_NULL_CATEGORIES = """
+import sys
+sys.path.insert(0, sys.argv[2])
+from conftest import make_slave
+from fmpy.fmi1 import FMICallException
+s = make_slave(sys.argv[1], name="nullcat", initialize=False)
+try:
+    s.fmu.fmi2SetDebugLogging(s.fmu.component, 1, 2, None)
+    print("status 0")
+except FMICallException as e:
+    print("status", e.status)
+print("messages", s.callbacks.messages())
+s.fmu.setupExperiment(startTime=0.0)  # the instance is still usable
+s.fmu.enterInitializationMode()
+s.fmu.exitInitializationMode()
+print("usable")
+"""
+
+
+def test_debug_logging_null_categories_is_an_error_not_a_crash(plant_fmus):
+    """nCategories > 0 with categories == NULL: fmi2Error and a message. In a subprocess, so a
+    regression (NULL dereference) fails this test instead of killing pytest."""
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            _NULL_CATEGORIES,
+            str(plant_fmus["Steering"]),
+            str(Path(__file__).parent),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 0, (proc.returncode, proc.stdout, proc.stderr)
+    lines = proc.stdout.splitlines()
+    assert f"status {fmi2Error}" in lines, proc.stdout
+    assert "categories is NULL but nCategories = 2" in proc.stdout
+    assert lines[-1] == "usable"
 
 
 def test_simulate_fmu_runs_steering(plant_fmus):

@@ -295,6 +295,11 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
                                const fmi2String categories[]) {
     Instance *inst = (Instance *)c;
     if (!allowed(inst, "fmi2SetDebugLogging", ALL_STATES & ~ST_FATAL)) return fmi2Error;
+    if (nCategories > 0 && !categories) {
+        log_error(inst, "fmi2SetDebugLogging: categories is NULL but nCategories = %lu",
+                  (unsigned long)nCategories);
+        return fmi2Error;
+    }
     /* Check every name first so that a refused call changes nothing. */
     int listed[N_CATEGORIES] = {0};
     for (size_t i = 0; i < nCategories; i++) {
