@@ -75,21 +75,41 @@ def run_steps(slave, n, delta=0.0):
     return slave.get("x", "y", "psi", "r")
 
 
-def test_repeated_instantiate_reset_free(plant_fmus, open_fmu):
+def test_repeated_instantiate_free(plant_fmus, open_fmu):
     path = plant_fmus["Vehicle"]
     ref = run_steps(open_fmu(path, name="ref", vx0=20.0), 50, 0.02)
     for i in range(50):
         s = make_slave(path, name=f"v{i}", vx0=20.0)
         assert run_steps(s, 50, 0.02) == ref
-        s.fmu.reset()  # back to start values: the same run again gives the same result
-        s.time = 0.0
-        s.fmu.setupExperiment(startTime=0.0)
-        s.set(vx0=20.0)
-        s.fmu.enterInitializationMode()
-        s.fmu.exitInitializationMode()
-        assert run_steps(s, 50, 0.02) == ref
         s.fmu.terminate()
         s.free()
+
+
+def test_reset_restores_start_values(plant_fmus, open_fmu):
+    """After fmi2Reset every variable is back at its start value: a parameter, a tunable and an
+    input set to other values before the reset are NOT set again, yet the run starts from the
+    defaults and equals a fresh instance's run."""
+    path = plant_fmus["Vehicle"]
+    start = {
+        v.name: float(v.start)
+        for v in read_model_description(str(path)).modelVariables
+        if v.start is not None
+    }
+    assert (start["vx0"], start["mu"], start["delta"]) == (20.0, 1.0, 0.0)
+    s = open_fmu(path, name="r", vx0=5.0)
+    s.set(mu=0.5, delta=0.1)
+    for _ in range(10):
+        s.step(0.01)
+    assert s.get("vx0", "mu", "delta") == [5.0, 0.5, 0.1]
+    s.fmu.reset()
+    s.time = 0.0
+    s.fmu.setupExperiment(startTime=0.0)
+    s.fmu.enterInitializationMode()
+    s.fmu.exitInitializationMode()
+    assert s.get("vx0", "vx", "mu", "delta") == [20.0, 20.0, 1.0, 0.0]
+    assert s.get("x", "y", "psi", "vy", "r") == [0.0] * 5
+    assert s.fmu.getRealStatus(fmi2LastSuccessfulTime) == 0.0
+    assert run_steps(s, 50, 0.02) == run_steps(open_fmu(path, name="fresh"), 50, 0.02)
 
 
 def test_instances_in_one_process_are_independent(plant_fmus, open_fmu):
