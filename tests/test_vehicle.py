@@ -33,6 +33,9 @@ def vehicle_rhs(p: dict[str, float], delta: float, fx: float):
             p["C_tyre"] * math.atan(b * alpha - e * (b * alpha - math.atan(b * alpha)))
         )
 
+    fx_max = p["mu"] * m * p["g"]  # the tyres transmit at most mu m g along x
+    fx = min(max(fx, -fx_max), fx_max)
+
     def f(t, s):
         _, _, psi, vx, vy, r = s
         vx = max(vx, 0.0)
@@ -147,6 +150,39 @@ def test_lateral_acceleration_is_bounded_by_friction(plant_fmus, open_fmu, mu):
         ay_max = max(ay_max, abs(s.get1("ay")))
     assert ay_max <= mu * G * (1.0 + 1e-9)
     assert ay_max > 0.8 * mu * G  # it did reach the friction limit
+
+
+@pytest.mark.parametrize("mu, fx", [(0.3, -20000.0), (0.3, 20000.0), (0.6, -30000.0)])
+def test_longitudinal_force_is_bounded_by_friction(plant_fmus, open_fmu, mu, fx):
+    """Straight line, |Fx| far above mu m g: the wheels transmit exactly +-mu m g, so
+    m ax = +-mu m g - F_res (drag and rolling resistance are not tyre-road friction forces),
+    and the speed follows the scipy solution of the README's equations (which clip Fx)."""
+    path = plant_fmus["Vehicle"]
+    p = params(path)
+    p["mu"] = mu
+    m = p["m"]
+    s = open_fmu(path, vx0=20.0)
+    s.set(mu=mu, Fx=fx)
+    rows = []
+    for _ in range(100):
+        vx, ax = s.get("vx", "ax")
+        f_res = 0.5 * p["rho_air"] * p["CdA"] * vx * abs(vx) + p["Crr"] * m * G * math.tanh(
+            vx / 0.1
+        )
+        assert ax * m + f_res == pytest.approx(math.copysign(mu * m * G, fx), rel=1e-12)
+        s.step(0.01)
+        rows.append(s.get1("vx"))
+    sol = solve_ivp(
+        vehicle_rhs(p, 0.0, fx),
+        (0.0, 1.0),
+        [0.0, 0.0, 0.0, 20.0, 0.0, 0.0],
+        method="DOP853",
+        t_eval=np.arange(1, 101) * 0.01,
+        rtol=1e-11,
+        atol=1e-12,
+    )
+    assert np.max(np.abs(np.array(rows) - sol.y[3])) < 1e-8
+    assert abs(rows[-1] - 20.0) < 1.1 * mu * G  # unclipped, 20 kN would change vx by 12.7 m/s
 
 
 def test_sign_conventions_left_steer_turns_left(plant_fmus, open_fmu):

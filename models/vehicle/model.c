@@ -56,7 +56,11 @@ static void rhs(const double *v, const double *s, double delta, double Fx, Eval 
     const double cd = cos(delta), sd = sin(delta);
     const double relax = (1.0 - w) / v[VR_tau_stop];
 
-    e->ax = (Fx - e->Fyf * sd - F_drag - F_roll) / m;
+    /* Friction limit on the longitudinal wheel force too (the tyres transmit at most mu m g). */
+    const double Fx_max = mu * m * g;
+    const double Fx_eff = fmin(fmax(Fx, -Fx_max), Fx_max);
+
+    e->ax = (Fx_eff - e->Fyf * sd - F_drag - F_roll) / m;
     e->ay = (e->Fyf * cd + e->Fyr) / m - relax * vy;
     e->ds[SX] = vx * cos(psi) - vy * sin(psi);
     e->ds[SY] = vx * sin(psi) + vy * cos(psi);
