@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pytest
 from fmpy import read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import fmi2Error
 
 
 def start(path, name: str) -> float:
@@ -75,6 +77,33 @@ def test_end_stop_holds_the_wheel(plant_fmus, open_fmu):
     s.set(T_driver=-20.0)  # leaving the stop works
     s.step(0.01)
     assert s.get1("omega") < 0.0
+
+
+@pytest.mark.parametrize("ratio", [15.0, 10.0])
+def test_end_stop_delta_vs_the_vehicle_delta_range(plant_fmus, open_fmu, ratio):
+    """|delta| <= theta_max/ratio: inside the Vehicle's delta range with the default ratio only;
+    with ratio = 10 the Steering's delta at the stop exceeds it and the Vehicle refuses it."""
+    steering, vehicle = plant_fmus["Steering"], plant_fmus["Vehicle"]
+    delta_max = next(
+        float(v.max)
+        for v in read_model_description(str(vehicle)).modelVariables
+        if v.name == "delta"
+    )
+    s = open_fmu(steering, ratio=ratio)
+    s.set(T_driver=20.0)
+    for _ in range(200):
+        s.step(0.01)
+    delta = s.get1("delta")
+    assert delta == pytest.approx(start(steering, "theta_max") / ratio, rel=1e-14)
+    v = open_fmu(vehicle)
+    if ratio == start(steering, "ratio"):
+        assert delta <= delta_max
+        v.set(delta=delta)
+    else:
+        assert delta > delta_max
+        with pytest.raises(FMICallException):
+            v.set(delta=delta)
+        assert "outside the allowed range" in v.callbacks.messages(fmi2Error)[-1]
 
 
 def test_released_wheel_returns_to_centre_with_vehicle(plant_fmus, open_fmu):
