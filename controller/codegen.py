@@ -23,7 +23,15 @@ import casadi as ca
 import numpy as np
 
 from controller import fuzzy, step
-from controller.params import MODEL_KEYS, PARAMS_FILE, TUNABLE_KEYS, Params, load_params
+from controller.params import (
+    MODEL_KEYS,
+    PARAMS_FILE,
+    TUNABLE_KEYS,
+    Params,
+    load_params,
+    lower_bound,
+    upper_bound,
+)
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 WRAPPER = PACKAGE_DIR / "fmu" / "model.c"
@@ -86,9 +94,6 @@ _OUTPUT_INFO = {
     "solve_cpu_time": ("Real", "s", "CPU time of this thread in the QP solve (no preemption)"),
     "step_time": ("Real", "s", "wall time of the whole controller step (pre + QP + post)"),
 }
-_MAY_BE_ZERO = {"controller_enabled", "w_vy", "w_r", "w_omega", "w_T", "w_dT", "K_max",
-                "dT_max", "losa_rate_down", "losa_rate_up", "dey_tau", "fallback_hold",
-                "fallback_ramp", "w_ey", "w_epsi"}
 
 
 def _toml_value(x: float) -> str:
@@ -136,16 +141,13 @@ def variables_toml(params: Params) -> str:
                         description=desc))
     for n in MODEL_KEYS:
         unit, desc = _PARAM_INFO[n]
-        out.append(_var(n, "parameter", start=params.model[n], vmin=1e-9, unit=unit,
+        out.append(_var(n, "parameter", start=params.model[n], vmin=lower_bound(n), unit=unit,
                         description=desc))
     for n in TUNABLE_KEYS:
         unit, desc = _PARAM_INFO[n]
-        if n == "controller_enabled":
-            out.append(_var(n, "tunable", "Integer", params.tunable[n], 0, 1, description=desc))
-            continue
-        vmin = 0.0 if n in _MAY_BE_ZERO else 1e-9
-        vmax = 15.0 if n == "T_max" else None
-        out.append(_var(n, "tunable", start=params.tunable[n], vmin=vmin, vmax=vmax, unit=unit,
+        vtype = "Integer" if n == "controller_enabled" else "Real"
+        vmax = upper_bound(n) if math.isfinite(upper_bound(n)) else None
+        out.append(_var(n, "tunable", vtype, params.tunable[n], lower_bound(n), vmax, unit=unit,
                         description=desc))
     for n, (vtype, unit, desc) in _OUTPUT_INFO.items():
         out.append(_var(n, "output", vtype, unit=unit, description=desc))

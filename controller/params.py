@@ -17,8 +17,40 @@ TUNABLE_KEYS = (
     "T_max", "dT_max", "K_max", "losa_rate_down", "losa_rate_up", "dey_tau",
     "fallback_hold", "fallback_ramp",
 )
-#: tunables that may be zero (weights, the enable flag); all others must be > 0
-_MAY_BE_ZERO = {"controller_enabled", "w_vy", "w_r", "w_omega", "w_T", "w_dT", "K_max"}
+#: Tunables that may be zero; every other tunable and every [model] value must be > 0. The one
+#: definition of the bounds: load_params checks them and the FMU declares them as min/max
+#: (controller/codegen.py). Zero is meaningful for: a weight (its cost term off); K_max (no LoHA
+#: stiffness); dT_max (torque frozen: a zero rate bound is a legitimate way to force an infeasible
+#: QP); losa_rate_* (LoSA frozen); dey_tau (no filter: the gain dt/(dey_tau + dt) stays defined);
+#: fallback_hold (ramp at once). Not for T_max (no torque authority left) and fallback_ramp (a QP
+#: failure must end at zero torque, not hold a stale one).
+MAY_BE_ZERO = frozenset({
+    "controller_enabled", "w_ey", "w_epsi", "w_vy", "w_r", "w_omega", "w_T", "w_dT", "K_max",
+    "dT_max", "losa_rate_down", "losa_rate_up", "dey_tau", "fallback_hold",
+})
+#: smallest accepted value of a parameter that must be > 0 (FMI min bounds are inclusive)
+POSITIVE_MIN = 1e-9
+#: inclusive upper bounds (T_max: the steering actuator's 15 N m)
+UPPER_BOUNDS = {"controller_enabled": 1.0, "T_max": 15.0}
+
+
+def lower_bound(name: str) -> float:
+    """Smallest accepted value of a model or tunable parameter (the FMU's declared min)."""
+    return 0.0 if name in MAY_BE_ZERO else POSITIVE_MIN
+
+
+def upper_bound(name: str) -> float:
+    """Largest accepted value of a model or tunable parameter (the FMU's declared max)."""
+    return UPPER_BOUNDS.get(name, math.inf)
+
+
+def _check_bounds(where: Path, table: str, k: str, v: float) -> None:
+    lo, hi = lower_bound(k), upper_bound(k)
+    if v < lo:
+        bound = ">= 0" if lo == 0.0 else f"> 0 (at least {lo:g})"
+        raise ValueError(f"{where}: [{table}] {k} = {v} must be {bound}")
+    if v > hi:
+        raise ValueError(f"{where}: [{table}] {k} = {v} must be <= {hi:g}")
 
 
 @dataclass(frozen=True)
@@ -73,12 +105,9 @@ def load_params(path: Path | str = PARAMS_FILE) -> Params:
     if st["Ts_ctrl"] > st["Ts"]:
         raise ValueError(f"{path}: [structure] Ts_ctrl = {st['Ts_ctrl']} must be <= Ts")
     for k, v in model.items():
-        if v <= 0:
-            raise ValueError(f"{path}: [model] {k} = {v} must be > 0")
+        _check_bounds(path, "model", k, v)
     for k, v in tun.items():
-        if v < 0 or (v == 0 and k not in _MAY_BE_ZERO):
-            bound = ">= 0" if k in _MAY_BE_ZERO else "> 0"
-            raise ValueError(f"{path}: [tunable] {k} = {v} must be {bound}")
+        _check_bounds(path, "tunable", k, v)
     if tun["controller_enabled"] not in (0.0, 1.0):
         raise ValueError(f"{path}: [tunable] controller_enabled must be 0 or 1")
     return Params(

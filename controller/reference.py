@@ -8,13 +8,14 @@ from, called in the same order with the same state handling as controller/fmu/mo
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
 from controller import fuzzy, step
-from controller.params import PARAMS_FILE, load_params
+from controller.params import PARAMS_FILE, load_params, lower_bound, upper_bound
 
 #: outputs of one step: the post Function's, plus the solver's iteration count
 STEP_OUTPUTS = step.OUTPUT_NAMES + ("mpc_iterations",)
@@ -38,6 +39,11 @@ class ControllerReference:
         """Change a model or tunable parameter (as the FMU's fmi2SetReal would)."""
         if name not in step.PARAM_NAMES:
             raise KeyError(f"unknown controller parameter {name!r}")
+        lo, hi = lower_bound(name), upper_bound(name)
+        if not (math.isfinite(value) and lo <= value <= hi):  # the FMU's min/max
+            raise ValueError(
+                f"controller parameter {name} = {value} refused: outside [{lo:g}, {hi:g}]"
+            )
         self.p[step.PARAM_NAMES.index(name)] = float(value)
 
     def _u(self, inputs: Mapping[str, float]) -> np.ndarray:

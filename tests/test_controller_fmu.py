@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,7 +12,7 @@ from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
 from controller import codegen, step
-from controller.params import load_params
+from controller.params import MODEL_KEYS, TUNABLE_KEYS, load_params
 from controller.reference import ControllerReference
 
 P = load_params()
@@ -92,6 +94,47 @@ def test_variables_and_metadata(fmu_path) -> None:
     assert f.var["w_ey"].variability == "tunable"
     assert float(f.md.defaultExperiment.stepSize) == P.Ts_ctrl
     f.s.freeInstance()
+
+
+def _with_value(tmp_path, name: str, value: float) -> Path:
+    """A copy of the params file with ``name = value`` (one line of the file changed)."""
+    text, n = re.subn(rf"(?m)^{name} = [^#\n]*", f"{name} = {value!r} ", P.source.read_text())
+    assert n == 1, name
+    path = tmp_path / "params.toml"
+    path.write_text(text)
+    return path
+
+
+def _accepts(tmp_path, name: str, value: float) -> bool:
+    try:
+        load_params(_with_value(tmp_path, name, value))
+    except ValueError:
+        return False
+    return True
+
+
+def test_declared_bounds_equal_what_load_params_accepts(fmu_path, tmp_path) -> None:
+    """One definition of the parameter bounds: for every model and tunable parameter the FMU's
+    declared min (and max) is exactly the edge of what load_params accepts."""
+    var = {v.name: v for v in read_model_description(str(fmu_path)).modelVariables}
+    for name in (*MODEL_KEYS, *TUNABLE_KEYS):
+        lo = float(var[name].min)
+        assert _accepts(tmp_path, name, lo), (name, lo)
+        assert not _accepts(tmp_path, name, math.nextafter(lo, -math.inf)), (name, lo)
+        if var[name].max is None:
+            assert _accepts(tmp_path, name, 1e6), name
+        else:
+            hi = float(var[name].max)
+            assert _accepts(tmp_path, name, hi), (name, hi)
+            assert not _accepts(tmp_path, name, math.nextafter(hi, math.inf)), (name, hi)
+    # the zero rate bound of the forced-failure test below stays possible
+    assert float(var["dT_max"].min) == 0.0 and float(var["fallback_ramp"].min) > 0.0
+    ref = ControllerReference()  # refuses what the FMU refuses
+    ref.set_parameter("dT_max", 0.0)
+    with pytest.raises(ValueError, match=r"fallback_ramp = 0.0 refused: outside \[1e-09, inf\]"):
+        ref.set_parameter("fallback_ramp", 0.0)
+    with pytest.raises(ValueError, match=r"T_max = 16.0 refused"):
+        ref.set_parameter("T_max", 16.0)
 
 
 def _run(fmu_path, n_steps: int, retune: dict[int, dict] | None = None):
