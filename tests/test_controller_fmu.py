@@ -159,16 +159,22 @@ def _run(fmu_path, n_steps: int, retune: dict[int, dict] | None = None):
     return rows
 
 
+def _assert_bit_identical(rows) -> None:
+    """The generated C and the Python reference evaluate the same CasADi Functions in the same
+    order: every Real output must be exactly equal (the measured difference is 0)."""
+    worst = {n: max(abs(yf[n] - yr[n]) for yf, yr in rows) for n in REAL_OUT}
+    first = next(((k, n) for k, (yf, yr) in enumerate(rows) for n in REAL_OUT
+                  if yf[n] != yr[n]), None)
+    assert first is None, f"FMU != reference, first at step {first}; max |diff| {worst}"
+
+
 def test_fmu_equals_python_reference(fmu_path) -> None:
     # a stiff MPC (small w_T) from 5 s on, so that the bounds become active in the return
     rows = _run(fmu_path, 1000, {500: {"w_T": 0.002}})
-    worst = {n: 0.0 for n in REAL_OUT}
+    _assert_bit_identical(rows)
     for yf, yr in rows:
-        for n in REAL_OUT:
-            worst[n] = max(worst[n], abs(yf[n] - yr[n]))
         assert yf["mpc_status"] == yr["mpc_status"]
         assert yf["mpc_iterations"] == yr["mpc_iterations"]
-    assert max(worst.values()) <= 1e-9, worst
     # the sequence really exercised the arbitration and the torque
     losa = np.array([yr["LoSA"] for _, yr in rows])
     loha = np.array([yr["LoHA"] for _, yr in rows])
@@ -186,11 +192,10 @@ def test_forced_failure_and_recovery_in_fmu(fmu_path) -> None:
     assert np.all(status[1:301] == 0)
     assert np.any(status[301:401] != 0)
     assert status[-1] == 0
+    _assert_bit_identical(rows)
     for yf, yr in rows:
         assert all(math.isfinite(v) for v in yf.values())
         assert yf["mpc_status"] == yr["mpc_status"]
-        for n in REAL_OUT:
-            assert abs(yf[n] - yr[n]) <= 1e-9, n
     assert all(abs(yf["T_assist"]) <= 0.05 + 1e-12 for yf, _ in rows[301:401])
 
 
