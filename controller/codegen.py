@@ -127,7 +127,6 @@ def variables_toml(params: Params) -> str:
         f'name = "{FMU_NAME}"',
         'description = "Shared steering controller: torque-input lane-keeping MPC (CasADi/qrqp), '
         'LoHA cascade, fuzzy arbitration (scmil)"',
-        f"internal_step = {params.Ts_ctrl!r}",
         f"default_step = {params.Ts_ctrl!r}",
         "",
     ]

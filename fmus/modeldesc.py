@@ -26,7 +26,9 @@ _C_CAUSALITY = {
     "constant": "SCMIL_LOCAL",  # read-only, fixed when the FMU was built
 }
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
-_MODEL_KEYS = {"name", "description", "internal_step", "default_step", "version"}
+_MODEL_KEYS = {"name", "description", "internal_step", "default_step"}
+#: the variable holding the step a model integrates with; [model] internal_step must equal its start
+INTERNAL_STEP_VARIABLE = "h_int"
 _VAR_KEYS = {
     "name",
     "causality",
@@ -94,7 +96,7 @@ class ModelInfo:
     name: str
     description: str
     default_step: float
-    internal_step: float | None
+    internal_step: float | None  # equals the h_int variable's start if the model has one
     variables: list[Variable] = field(default_factory=list)
     source: Path | None = None
 
@@ -240,6 +242,12 @@ def load(path: Path | str) -> ModelInfo:
                 depends_on=tuple(deps),
             )
         )
+    h_int = next((v for v in info.variables if v.name == INTERNAL_STEP_VARIABLE), None)
+    if internal_step is not None and h_int is not None and internal_step != h_int.start:
+        raise ModelDescriptionError(
+            f"{path}: [model] key 'internal_step' ({internal_step}) differs from the start of "
+            f"'{INTERNAL_STEP_VARIABLE}' ({h_int.start}), the step the model integrates with"
+        )
     inputs = {v.name for v in info.variables if v.causality == "input"}
     for i, v in enumerate(info.variables):
         for d in v.depends_on:
@@ -285,11 +293,8 @@ def variables_h(info: ModelInfo, guid_str: str) -> str:
         f"#define SCMIL_MODEL_NAME {_c_string(info.name)}",
         f"#define SCMIL_GUID {_c_string(guid_str)}",
         f"#define SCMIL_N_VARIABLES {len(info.variables)}",
-        f"#define SCMIL_DEFAULT_STEP {_c_double(info.default_step)}",
+        "",
     ]
-    if info.internal_step is not None:
-        lines.append(f"#define SCMIL_INTERNAL_STEP {_c_double(info.internal_step)}")
-    lines.append("")
     for i, v in enumerate(info.variables):
         lines.append(f"#define VR_{v.name} {i}")
     lines += [

@@ -450,6 +450,43 @@ def test_variables_toml_errors_name_file_variable_and_key(tmp_path, variable, ex
     assert str(path) in msg and "variable #2" in msg and expected in msg
 
 
+H_INT = 'name = "h_int"\ncausality = "parameter"\nstart = 0.0005\n'
+
+
+@pytest.mark.parametrize(
+    "model_keys, expected",
+    [
+        (
+            "internal_step = 0.001\n",
+            "key 'internal_step' (0.001) differs from the start of 'h_int'",
+        ),
+        ('version = "1.0"\n', "unknown key(s) ['version']"),
+    ],
+)
+def test_model_table_keys_mean_what_they_say(tmp_path, model_keys, expected):
+    """[model] internal_step is checked against the h_int parameter the model integrates with;
+    keys without an effect (version) are refused instead of silently ignored."""
+    path = tmp_path / "variables.toml"
+    body = '[model]\nname = "M"\ndefault_step = 0.01\n{}\n[[variable]]\n' + H_INT
+    path.write_text(body.format(model_keys))
+    with pytest.raises(ModelDescriptionError) as info:
+        load_variables(path)
+    assert str(path) in str(info.value) and expected in str(info.value)
+    path.write_text(body.format("internal_step = 0.0005\n"))
+    assert load_variables(path).internal_step == 0.0005
+    path.write_text(body.format(""))
+    assert load_variables(path).internal_step is None
+
+
+def test_plant_internal_steps_match_their_h_int(plant_fmus):
+    for name in ("Vehicle", "Steering"):
+        info = load_variables(
+            Path(__file__).parents[1] / "models" / name.lower() / "variables.toml"
+        )
+        h_int = next(v for v in info.variables if v.name == "h_int")
+        assert info.internal_step == h_int.start == 0.0005, name
+
+
 def test_units_are_defined_with_si_exponents(plant_fmus):
     md = read_model_description(str(plant_fmus["Steering"]))
     units = {u.name: u.baseUnit for u in md.unitDefinitions}
