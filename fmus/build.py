@@ -118,15 +118,29 @@ def registry(out_dir: Path, names: Iterable[str] | None = None) -> list[FmuSpec]
     return specs
 
 
+def _headers(spec: FmuSpec) -> list[Path]:
+    """The model's own headers: every ``*.h`` in its include dirs (compiled in and shipped)."""
+    return [h for d in spec.include_dirs for h in sorted(Path(d).glob("*.h"))]
+
+
 def _inputs(spec: FmuSpec) -> list[Path]:
-    headers = [h for d in spec.include_dirs for h in sorted(Path(d).glob("*.h"))]
     return [
         Path(spec.variables),
         *map(Path, spec.sources),
-        *headers,
+        *_headers(spec),
         *LAYER_SOURCES,
         *LAYER_HEADERS,
     ]
+
+
+def _guid(spec: FmuSpec) -> str:
+    """GUID over everything that shapes modelDescription.xml and the binary's interface: the
+    inputs, the generator code (XML and variables.h generation), flags, libraries and the tool
+    version written into generationTool. Not the compiler: the same sources give the same GUID
+    on every machine."""
+    parts = [p.read_bytes() for p in [*_inputs(spec), *_GENERATORS]]
+    parts.append(repr((spec.name, spec.cflags, spec.libs, _version())).encode())
+    return modeldesc.guid(*parts)
 
 
 def fingerprint(spec: FmuSpec) -> str:
@@ -186,7 +200,7 @@ def build_fmu(spec: FmuSpec, out_dir: Path | str) -> Path:
     if len(set(names)) != len(names):
         raise BuildError(f"{spec.name}: source file names must be unique, got {names}")
 
-    guid = modeldesc.guid(*(p.read_bytes() for p in _inputs(spec)))
+    guid = _guid(spec)
     platform, ext = _platform()
     with tempfile.TemporaryDirectory(prefix=f".tmp-{spec.name}-", dir=out_dir) as tmp:
         tmpd = Path(tmp)
@@ -227,8 +241,7 @@ def build_fmu(spec: FmuSpec, out_dir: Path | str) -> Path:
             "sources/variables.h": (gen / "variables.h").read_bytes(),
             "sources/buildDescription.xml": _build_description(spec.name, names).encode(),
         }
-        headers = [h for d in spec.include_dirs for h in sorted(Path(d).glob("*.h"))]
-        for src in [*LAYER_SOURCES, *LAYER_HEADERS, *sources, *headers]:
+        for src in [*LAYER_SOURCES, *LAYER_HEADERS, *sources, *_headers(spec)]:
             members.setdefault(f"sources/{src.name}", src.read_bytes())  # generated ones win
         with zipfile.ZipFile(fmu_tmp, "w", zipfile.ZIP_DEFLATED) as zf:
             for arcname, data in members.items():

@@ -260,7 +260,7 @@ def load(path: Path | str) -> ModelInfo:
 
 
 def guid(*contents: bytes) -> str:
-    """Deterministic GUID from the given file contents (variables, sources, layer)."""
+    """Deterministic GUID from the given contents (fmus.build: inputs, generators, flags)."""
     h = hashlib.sha256()
     for c in contents:
         h.update(len(c).to_bytes(8, "little"))

@@ -398,6 +398,27 @@ def test_non_finite_output_after_step_is_an_error_naming_it(tmp_path, open_fmu):
     assert "output y is not finite" in s.callbacks.messages(fmi2Error)[-1]
 
 
+def test_guid_changes_with_generator_code_and_flags(tmp_path, monkeypatch):
+    """The GUID covers everything that shapes modelDescription.xml and the binary: the same
+    inputs give the same GUID; other cflags or another XML/header generator give a new one."""
+    import fmus.build as build
+
+    def guid(spec, out):
+        return read_model_description(str(build_fmu(spec, tmp_path / out))).guid
+
+    first = guid(_bad_spec(tmp_path), "a")
+    assert guid(_bad_spec(tmp_path), "b") == first
+    flagged = _bad_spec(tmp_path)
+    flagged.cflags = ["-DSCMIL_TEST_FLAG=1"]
+    assert guid(flagged, "c") != first
+    generator = tmp_path / "generator.py"  # stands for an edited fmus/modeldesc.py
+    monkeypatch.setattr(build, "_GENERATORS", [*build._GENERATORS, generator])
+    generator.write_text("# version 1\n")
+    gen1 = guid(_bad_spec(tmp_path), "d")
+    generator.write_text("# version 2\n")
+    assert len({first, gen1, guid(_bad_spec(tmp_path), "e")}) == 3
+
+
 def test_compile_error_names_the_fmu(tmp_path):
     with pytest.raises(BuildError, match=r"Bad: C compilation failed"):
         build_fmu(_bad_spec(tmp_path, BAD_C + "\nthis is not C;\n"), tmp_path / "out")
