@@ -164,11 +164,12 @@ def compute_metrics(
             i = max(int(np.searchsorted(t, t_start)) - 1, 0)
             out["losa_initial"] = float(losa[i])
         if window == "all" and not math.isnan(ev["t_intention"]):
-            # the way down: from the intention until LoSA first reaches 0.05 (or the end)
-            seg = m & (t >= ev["t_intention"])
-            x = losa[seg]
+            # the way down: from the intention until LoSA first reaches 0.05 (or the end);
+            # what it does after reaching manual is reported separately
+            x = losa[m & (t >= ev["t_intention"])]
             low = np.nonzero(x <= 0.05)[0]
             out["losa_max_rise"] = _max_rise(x[: low[0] + 1] if len(low) else x)
+            out["losa_rise_after_manual"] = _max_rise(x[low[0]:]) if len(low) else math.nan
         else:
             out["losa_max_rise"] = _max_rise(lw)
         out["losa_mid_duration"] = _longest_run(tw, (lw >= 0.3) & (lw <= 0.7))

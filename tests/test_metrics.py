@@ -61,6 +61,12 @@ def test_a_ramp_through_the_band_is_no_step() -> None:
     assert m["losa_mid_duration"] == pytest.approx(0.4, abs=2 * DT)  # the band alone is crossed
     # only a 0.1-wide level counts: 0.1 of LoSA at 1 /s is 0.1 s
     assert m["losa_step_duration"] == pytest.approx(0.1, abs=2 * DT)
+    assert m["losa_max_rise"] == 0.0 and m["losa_rise_after_manual"] == 0.0
+    # a bounce back up after reaching manual is reported apart from the way down
+    s["LoSA"][(t >= 5.0) & (t < 5.2)] = 0.08
+    m = compute_metrics(s, lane_width=3.5)
+    assert m["losa_max_rise"] == 0.0
+    assert m["losa_rise_after_manual"] == pytest.approx(0.08)
 
 
 def test_high_risk_rise_release_recovery_and_failures() -> None:
