@@ -132,7 +132,8 @@ def unzipped(path: Path) -> str:
 
 
 def make_slave(
-    path: Path, name: str = "inst", initialize: bool = True, start_time: float = 0.0, **start: float
+    path: Path, name: str = "inst", initialize: bool = True, start_time: float = 0.0,
+    logging_on: bool = False, **start: float
 ) -> Slave:
     md = read_model_description(str(path))
     fmu = FMU2Slave(
@@ -142,7 +143,7 @@ def make_slave(
         instanceName=name,
     )
     cb = CapturingCallbacks()
-    fmu.instantiate(callbacks=cb.struct)
+    fmu.instantiate(callbacks=cb.struct, loggingOn=logging_on)
     slave = Slave(
         fmu, {v.name: v.valueReference for v in md.modelVariables}, md, cb, time=start_time
     )

@@ -244,20 +244,6 @@ def test_logging_categories(plant_fmus, open_fmu):
     assert "noSuchCategory" in s.callbacks.messages(fmi2Error)[-1]
 
 
-def _logging_instance(path: Path, name: str = "log") -> tuple[FMU2Slave, CapturingCallbacks]:
-    """An instance created with loggingOn = True (make_slave instantiates with logging off)."""
-    md = read_model_description(str(path))
-    fmu = FMU2Slave(
-        guid=md.guid,
-        unzipDirectory=unzipped(path),
-        modelIdentifier=md.coSimulation.modelIdentifier,
-        instanceName=name,
-    )
-    cb = CapturingCallbacks()
-    fmu.instantiate(callbacks=cb.struct, loggingOn=True)
-    return fmu, cb
-
-
 def _events(cb: CapturingCallbacks) -> list[str]:
     return [r.message for r in cb.records if r.category == "logEvents"]
 
@@ -266,7 +252,8 @@ def test_debug_logging_with_categories_logs_only_those(plant_fmus):
     """FMI 2.0 fmi2SetDebugLogging: loggingOn with categories logs ONLY those categories (also
     after loggingOn = True at instantiate, which enabled all); loggingOn = False switches debug
     logging off; a refused call changes nothing; errors always reach the logger."""
-    fmu, cb = _logging_instance(plant_fmus["Steering"])
+    s = make_slave(plant_fmus["Steering"], "log", initialize=False, logging_on=True)
+    fmu, cb = s.fmu, s.callbacks
     try:
         assert any("fmi2Instantiate" in m for m in _events(cb))  # all categories on
         cb.records.clear()
