@@ -54,6 +54,8 @@ class Built:
     system: System
     fmus: dict[str, Any]
     parameters: dict[str, dict[str, float]]
+    #: None, or how the controller talks to the steering wheel (e.g. "virtual CAN bus ...")
+    link: str | None = None
 
 
 @dataclass
@@ -218,22 +220,42 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
 
 def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
                       progress: Callable[[float, float], None] | None = None,
-                      portmaps: Mapping[str, Path] | None = None,
+                      portmaps: Mapping[str, Path] | None = None, can_link: bool = False,
                       ) -> tuple[dict[str, Any], Built, str | None, float]:
-    """Run ``sc``; returns (time series dict, built system, error text or None, wall time)."""
+    """Run ``sc``; returns (time series dict, built system, error text or None, wall time).
+
+    ``can_link``: the controller reads the wheel and commands the assist through a python-can
+    virtual bus (the DBC's frames with counter + CRC and the bridge's supervision) instead of
+    directly (:func:`harness.can.link.insert_can_link`).
+    """
     from harness.master import Master, SimulationError
     from harness.recorder import Recorder
 
     built = build_system(sc, fmu_paths, portmaps)
+    buses: tuple[Any, ...] = ()
+    if can_link:
+        import uuid
+
+        import can
+
+        from harness.can.link import insert_can_link
+
+        channel = f"scmil-{uuid.uuid4().hex[:12]}"  # private to this run
+        buses = tuple(can.Bus(interface="virtual", channel=channel) for _ in range(2))
+        built.system = insert_can_link(built.system, *buses).system
+        built.link = f"CAN (python-can virtual bus {channel!r}, harness/can/scmil.dbc)"
     rec = Recorder(interval=sc.record_step)
-    master = Master(built.system, recorder=rec, progress=progress, progress_every=1000)
     error = None
     t0 = _time.perf_counter()
     try:
+        master = Master(built.system, recorder=rec, progress=progress, progress_every=1000)
         master.run(sc.duration)
     except SimulationError as e:
         error = str(e)
         rec = e.recorder if e.recorder is not None else rec
+    finally:
+        for bus in buses:
+            bus.shutdown()
     wall = _time.perf_counter() - t0
     series = {k: v.copy() for k, v in rec.as_dict().items()}
     return series, built, error, wall
@@ -295,6 +317,7 @@ def write_results(sc: Scenario, out: Path, series: Mapping[str, Any], built: Bui
                      "name": sc.name, "duration": sc.duration, "base_step": sc.base_step,
                      "rates": dict(sc.rates), "record_step": sc.record_step},
         "fmus": built.fmus,
+        "link": built.link or "direct (controller and steering wheel connected in the harness)",
         "parameters": built.parameters,
         "driver": {k: v for k, v in vars(sc.driver).items() if k != "events"},
         "versions": _versions(),
@@ -318,7 +341,7 @@ def write_results(sc: Scenario, out: Path, series: Mapping[str, Any], built: Bui
 
 def run_scenario(sc: Scenario, out_root: Path | None, fmu_paths: Mapping[str, Path] | None = None,
                  progress: bool = False, figure: bool = True,
-                 portmaps: Mapping[str, Path] | None = None) -> RunResult:
+                 portmaps: Mapping[str, Path] | None = None, can_link: bool = False) -> RunResult:
     """Simulate, judge and (when ``out_root`` is given) write the results of one scenario."""
     bar = None
     cb = None
@@ -332,7 +355,7 @@ def run_scenario(sc: Scenario, out_root: Path | None, fmu_paths: Mapping[str, Pa
             bar.n = round(t, 3)
             bar.refresh()
     try:
-        series, built, error, wall = simulate_scenario(sc, fmu_paths, cb, portmaps)
+        series, built, error, wall = simulate_scenario(sc, fmu_paths, cb, portmaps, can_link)
     finally:
         if bar is not None:
             bar.n = bar.total if bar.n else bar.n
@@ -394,6 +417,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--portmap", action="append", default=[], metavar="MODEL=MAP",
                     help="port map (TOML) for MODEL; a swapped-in FMU needs one unless its "
                          "variables carry the canonical names; repeatable")
+    ap.add_argument("--can-link", action="store_true",
+                    help="route wheel angle/rate/driver torque and the assist command through a "
+                         "virtual CAN bus (DBC frames with counter + CRC, frame supervision)")
     args = ap.parse_args(argv)
     try:
         fmu_over = _model_paths(args.fmu, "--fmu")
@@ -410,7 +436,8 @@ def main(argv: list[str] | None = None) -> int:
     for sc in scenarios:
         try:
             r = run_scenario(sc, args.out, fmu_paths, progress=not args.no_progress,
-                             figure=not args.no_figure, portmaps=portmaps)
+                             figure=not args.no_figure, portmaps=portmaps,
+                             can_link=args.can_link)
         except (ScenarioError, ConfigError) as e:  # this one cannot be built: run the rest
             print(f"scmil run: {e}", file=sys.stderr)
             status = 2
