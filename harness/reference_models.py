@@ -52,7 +52,8 @@ def vehicle_forces(s: Sequence[float], delta: float, Fx: float, p: Mapping[str, 
     drag = 0.5 * p["rho_air"] * p["CdA"] * vx * abs(vx)
     roll = p["Crr"] * p["m"] * p["g"] * math.tanh(vx / 0.1)
     relax = (1.0 - w) / p["tau_stop"]
-    ax = (Fx - Fyf * math.sin(delta) - drag - roll) / p["m"]
+    fx_max = p["mu"] * p["m"] * p["g"]  # the tyres transmit at most mu m g longitudinally
+    ax = (min(max(Fx, -fx_max), fx_max) - Fyf * math.sin(delta) - drag - roll) / p["m"]
     ay = (Fyf * math.cos(delta) + Fyr) / p["m"] - relax * vy
     return {
         "dx": vx * math.cos(psi) - vy * math.sin(psi),

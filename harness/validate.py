@@ -321,6 +321,11 @@ VEHICLE_CASES = {
         {"mu": 0.6}, {"vx": 25.0},
         [(0.0, {"delta": 0.0, "Fx": 0.0}), (0.3, {"delta": 0.08, "Fx": -3000.0}),
          (2.5, {"delta": -0.03, "Fx": -3000.0})], 4.0),
+    "PLANT-VEH-BRAKE": (
+        "Vehicle: full braking (-12 kN, beyond μ m g) while steering on μ = 0.3 vs DOP853 "
+        "reference",
+        {"mu": 0.3}, {"vx": 20.0},
+        [(0.0, {"delta": 0.01, "Fx": 0.0}), (0.5, {"delta": 0.01, "Fx": -12000.0})], 3.0),
 }
 VEHICLE_SIGNALS = {"x": 1.0, "y": 0.1, "psi": 0.01, "vx": 0.1, "vy": 0.01, "r": 0.01,
                    "ay": 0.1, "Fyf": 10.0}

@@ -41,7 +41,8 @@ def test_all_checks_run_and_pass(report: tuple[int, str, Path]) -> None:
     assert code == 0 and data["passed"]
     ids = {c["id"] for c in data["checks"]}
     for needed in ("ENV-PYTHON", "ENV-CC", "FMU-Vehicle", "FMU-Steering", "FMU-SharedController",
-                   "PLANT-VEH-STEP", "PLANT-VEH-LIMIT", "PLANT-STE-STEP", "PLANT-STE-NONLIN",
+                   "PLANT-VEH-STEP", "PLANT-VEH-LIMIT", "PLANT-VEH-BRAKE", "PLANT-STE-STEP",
+                   "PLANT-STE-NONLIN",
                    "CTRL-T_assist", "CTRL-LoSA", "DET-PLANT", "DET-SCENARIO", "CONV-ORDER",
                    "CONV-ERROR-1MS", "CONV-LOOP-ORDER", "CONV-LOOP-1MS"):
         assert needed in ids
