@@ -1,0 +1,284 @@
+"""C fast path of the master: runs of base steps in which only plain FMUs take part.
+
+On most base steps of a closed-loop run only the 1 ms plant FMUs are at a communication point;
+the Python master then spends most of its time in ctypes call overhead. For such runs of steps
+:class:`FmuSteps` calls a small C kernel (``csrc/fmu_steps.c``) that makes the very same FMI
+calls, in the same order, with the same arguments, through the FMUs' own function pointers, so
+results are bit-identical to the Python path. The kernel is compiled on first use with the
+project's compiler (:func:`fmus.build._compiler`) into ``fmus/build/fast_path/`` under a name
+holding the hash of its source and compiler command (a changed source is rebuilt, never loaded
+stale). No compiler or a failed compile: a warning (once) and the master's Python path.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import logging
+import os
+import subprocess
+import sys
+import tempfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from harness.recorder import gather
+from harness.unit import Unit
+
+if TYPE_CHECKING:
+    from harness.fmu_unit import FmuUnit
+
+log = logging.getLogger(__name__)
+
+SOURCE = Path(__file__).resolve().parent / "csrc" / "fmu_steps.c"
+# -ffp-contract=off: t0 + n*h must round exactly as in Python (no fused multiply-add)
+CFLAGS = ["-O2", "-fPIC", "-shared", "-std=c99", "-Wall", "-ffp-contract=off"]
+ENV_OFF = "SCMIL_NO_FAST_PATH"
+
+OP_GET0, OP_SET1, OP_GET1, OP_SET3, OP_STEP = range(5)
+#: fewest FMI calls worth a segment (a kernel call costs about as much as 2-3 Python ones)
+MIN_SEGMENT = 3
+#: op kind -> (master phase name, FMI call named in an error)
+OP_INFO = {
+    OP_GET0: ("state outputs", "fmi2GetReal"),
+    OP_SET1: ("outputs", "fmi2SetReal"),
+    OP_GET1: ("outputs", "fmi2GetReal"),
+    OP_SET3: ("step", "fmi2SetReal"),
+    OP_STEP: ("step", "fmi2DoStep"),
+}
+
+_P, _I, _D = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+
+
+class _Unit(ctypes.Structure):
+    _fields_ = [("comp", _P), ("set_real", _P), ("get_real", _P), ("do_step", _P),
+                ("in_vr", _P), ("in_val", _P), ("in_loc", _P), ("n_in", _I), ("n_out", _I),
+                ("out_vr", _P), ("out_val", _P), ("out_loc", _I), ("hk", _D)]
+
+
+class _Prog(ctypes.Structure):
+    _fields_ = [("units", _P), ("ops", _P), ("rstart", _P), ("period", ctypes.c_longlong),
+                ("t0", _D), ("h", _D), ("loc", _P), ("tlast", _P), ("err", _P)]
+
+
+_kernel: Any = None  # the loaded functions, False after a failure (warned once)
+
+
+def disabled_by_env() -> bool:
+    return os.environ.get(ENV_OFF, "").strip() not in ("", "0")
+
+
+def _build() -> Path:
+    from fmus.build import DEFAULT_OUT, _compiler
+
+    cc = _compiler()
+    src = SOURCE.read_bytes()
+    tag = hashlib.sha256(src + repr((cc, CFLAGS)).encode()).hexdigest()[:16]
+    out_dir = DEFAULT_OUT / "fast_path"
+    lib = out_dir / f"fmu_steps-{tag}.so"
+    if lib.is_file():
+        return lib
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".fmu_steps-", suffix=".so", dir=out_dir)
+    os.close(fd)
+    try:
+        cmd = [*cc, *CFLAGS, str(SOURCE), "-o", tmp, "-lm"]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+        if proc.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr.strip()}")
+        os.replace(tmp, lib)  # atomic: concurrent runs see no half-written library
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    for old in out_dir.glob("fmu_steps-*.so"):  # builds of older sources
+        if old != lib:
+            old.unlink(missing_ok=True)
+    return lib
+
+
+def kernel() -> Any:
+    """The compiled kernel's (steps, ops) functions, or ``None`` when it cannot be built
+    (warned once)."""
+    global _kernel
+    if _kernel is None:
+        try:
+            lib = ctypes.CDLL(str(_build()))
+            steps, ops = lib.scmil_fmu_steps, lib.scmil_fmu_ops
+            steps.argtypes, steps.restype = [_P, ctypes.c_longlong, _I], _I
+            ops.argtypes, ops.restype = [_P, _D, _I, _I], _I
+            _kernel = (steps, ops)
+        except Exception as e:  # no compiler, compile error, load error
+            log.warning("master fast path off (the Python path is used): %s", e)
+            _kernel = False
+    return _kernel or None
+
+
+def capable(u: Unit) -> bool:
+    """Can the kernel stand in for this unit's calls? An FmuUnit with plain port maps whose
+    master-facing methods are FmuUnit's own (not overridden or wrapped)."""
+    mod = sys.modules.get("harness.fmu_unit")  # not imported: there is no FmuUnit to drive
+    if mod is None:
+        return False
+    FmuUnit = mod.FmuUnit  # noqa: N806
+    if not isinstance(u, FmuUnit) or not (u._in_plain and u._out_plain):
+        return False
+    cls = type(u)
+    for m in ("set_inputs", "get_outputs", "step", "update"):
+        if m in vars(u):
+            return False
+    return (cls.set_inputs is FmuUnit.set_inputs and cls.get_outputs is FmuUnit.get_outputs
+            and cls.step is FmuUnit.step and cls.update is Unit.update)
+
+
+def _addr(obj: Any) -> int:
+    return ctypes.cast(obj, _P).value or 0
+
+
+class Segment:
+    """Consecutive FMI calls of kernel units inside a base step the Python master runs (other
+    units take part too), as one entry of the master's per-step plan: the master calls
+    ``update(t)`` (phases 0-1) or ``step(t, h)`` (phase 3); the kernel writes the units'
+    outputs into the buffer itself, so ``get_outputs()`` is empty."""
+
+    feedthrough = False
+
+    def __init__(self, ops: Sequence[tuple[int, int]]) -> None:
+        self.ops = list(ops)
+        self.name = "fast path"
+        self.steps: FmuSteps | None = None  # set once the units are initialized
+        self.j0 = self.j1 = 0
+
+    def update(self, t: float) -> None:
+        self.steps.segment(self, t)
+
+    def step(self, t: float, h: float) -> None:
+        self.steps.segment(self, t)
+
+    def get_outputs(self) -> tuple[()]:
+        return ()
+
+
+class FmuSteps:
+    """One run's kernel program, built after the units are initialized.
+
+    ``units``: (name, unit, output span (lo, hi) in the buffer, input buffer slots, step);
+    ``programs[r]``: the ops (kind, unit index) of residue ``r``, or ``None`` if residue
+    ``r`` is not for the kernel; ``segments``: the :class:`Segment` entries of the Python
+    steps' plans. :meth:`run` (whole steps) and :meth:`segment` copy the slots in from ``buf``
+    (the master's value buffer), call the kernel and copy the outputs back; on a failing call
+    they call ``on_fail(t, op kind, unit index, status)`` (status -1: non-finite output),
+    which raises.
+    """
+
+    def __init__(self, fns: Any, units: Sequence[tuple[str, FmuUnit, tuple[int, int],
+                                                          Sequence[int], float]],
+                 programs: Sequence[Sequence[tuple[int, int]] | None],
+                 segments: Sequence[Segment], t0: float, h: float, buf: list[float],
+                 on_fail: Callable[[float, int, int, int], None]) -> None:
+        self._fn, self._ops_fn = fns
+        self._buf = buf
+        self._on_fail = on_fail
+        self.segment_calls = 0
+        self.units = list(units)
+        # local layout: every unit's outputs (contiguous), then the other slots they read
+        src: list[int] = []
+        where: dict[int, int] = {}
+        self._out: list[tuple[int, int, int, int]] = []
+        for _name, _u, (lo, hi), _ins, _hk in self.units:
+            self._out.append((lo, hi, len(src), len(src) + hi - lo))
+            for s in range(lo, hi):
+                where[s] = len(src)
+                src.append(s)
+        for *_, ins, _hk in self.units:
+            for s in ins:
+                if s not in where:
+                    where[s] = len(src)
+                    src.append(s)
+        self._gather = gather(src)
+        self._loc = (_D * max(1, len(src)))()
+        self._n_loc = len(src)
+        self._tlast = (_D * len(self.units))()
+        self._err = (_I * 4)()
+        keep: list[Any] = []
+        cu = (_Unit * len(self.units))()
+        for i, (_name, u, (lo, _hi), ins, hk) in enumerate(self.units):
+            in_loc = (_I * max(1, len(ins)))(*[where[s] for s in ins])
+            keep.append(in_loc)
+            f = u._fmu._functions
+            cu[i] = _Unit(u._comp.value if hasattr(u._comp, "value") else u._comp,
+                          _addr(f["fmi2SetReal"]), _addr(f["fmi2GetReal"]),
+                          _addr(f["fmi2DoStep"]), _addr(u._in_vr_r), _addr(u._in_val_r),
+                          _addr(in_loc), u._n_in_r, u._n_out_r, _addr(u._out_vr_r),
+                          _addr(u._out_val_r), where[lo] if u._n_out_r else 0, hk)
+        flat: list[int] = []
+        rstart = [0]
+        for prog in programs:
+            for kind, ui in prog or ():
+                flat += [kind, ui]
+            rstart.append(len(flat) // 2)
+        out_of = {i: self._out[i] for i in range(len(self.units))}
+        for seg in segments:  # their ops follow the residues' programs
+            seg.steps = self
+            seg.j0 = len(flat) // 2
+            for kind, ui in seg.ops:
+                flat += [kind, ui]
+            seg.j1 = len(flat) // 2
+            seg.out = [out_of[ui] for ui in dict.fromkeys(
+                ui for kind, ui in seg.ops if kind in (OP_GET0, OP_GET1))]
+            seg.stepped = [self.units[ui][1] for kind, ui in seg.ops if kind == OP_STEP]
+        self._ops = (_I * max(1, len(flat)))(*flat)
+        self._rstart = (_I * len(rstart))(*rstart)
+        self._units, self._keep = cu, keep
+        self._prog = _Prog(_addr(cu), _addr(self._ops), _addr(self._rstart), len(programs),
+                           t0, h, _addr(self._loc), _addr(self._tlast), _addr(self._err))
+        self._prog_addr = ctypes.addressof(self._prog)
+        self._program = [list(p or ()) for p in programs]
+        self._fmus = [entry[1] for entry in self.units]
+        self._t0, self._h = t0, h
+        self.chunk_calls = self.chunk_steps = 0
+
+    def segment(self, seg: Segment, t: float) -> None:
+        """Run ``seg``'s calls at ``t``; on a failure ``on_fail`` raises the master's error."""
+        buf = self._buf
+        if self._n_loc:
+            self._loc[: self._n_loc] = self._gather(buf)
+        failed = self._ops_fn(self._prog_addr, t, seg.j0, seg.j1)
+        self.segment_calls += 1
+        loc = self._loc
+        for lo, hi, a, b in seg.out:
+            buf[lo:hi] = loc[a:b]
+        if not failed:
+            for u in seg.stepped:
+                u._t = t
+            return
+        j = self._err[1]
+        for jj in range(seg.j0, j + 1):  # FmuUnit.step sets _t before calling fmi2DoStep
+            kind, ui = seg.ops[jj - seg.j0]
+            if kind == OP_STEP:
+                self.units[ui][1]._t = t
+        kind, ui = seg.ops[j - seg.j0]
+        self._on_fail(t, kind, ui, self._err[2])
+
+    def run(self, buf: list[float], n0: int, k: int) -> None:
+        """Run base steps ``n0 .. n0 + k - 1``; the units' outputs and their ``_t`` are
+        written back; on a failure ``on_fail`` raises the master's error."""
+        if self._n_loc:
+            self._loc[: self._n_loc] = self._gather(buf)
+        fmus = self._fmus
+        self._tlast[:] = [u._t for u in fmus]
+        done = self._fn(self._prog_addr, n0, k)
+        self.chunk_calls += 1
+        self.chunk_steps += done
+        loc = self._loc
+        for lo, hi, a, b in self._out:
+            buf[lo:hi] = loc[a:b]
+        for u, t in zip(fmus, self._tlast[:], strict=True):
+            u._t = t
+        if done != k:
+            e = self._err
+            j, st = e[1], e[2]
+            n = n0 + done
+            r = n % len(self._program)
+            kind, ui = self._program[r][j - self._rstart[r]]
+            self._on_fail(self._t0 + n * self._h, kind, ui, st)
