@@ -47,6 +47,17 @@ behind a delayed connection use a one-step-old value. The last base step ends wi
 at ``t_end`` and no stepping. A unit whose step does not divide the duration takes its last
 step past ``t_end``.
 
+Fast path: a run of base steps at which only FMUs with plain port maps (identity, all Real)
+are at a communication point, and nothing is recorded, no stop condition checked and no
+progress callback due, goes to a C kernel (:mod:`harness.fast_path`) that makes exactly the FMI
+calls of phases 0-3 above, in the same order with the same arguments: results are
+bit-identical. It switches itself off where it cannot apply (other units due, scaled or
+Integer ports, delayed connections, recording every base step, no C compiler) and on request
+(``Master(..., fast_path=False)``, ``SCMIL_NO_FAST_PATH=1``). While it is on, the steps the
+Python loop runs hand each run of >= 3 consecutive FMI calls of such FMUs within a phase to
+the kernel as one plan entry (a *segment*). :attr:`Master.fast_steps`, :attr:`fast_chunks`
+and :attr:`fast_segments` count what it ran. Failures in it raise the errors below, the same.
+
 Failures: an exception in any unit call, a wrong number of outputs or a non-finite output
 stops the run with :class:`SimulationError` (unit, signal, time, cause). The recorder keeps
 every row recorded so far (``error.recorder``); every unit gets ``safe_state()`` then
@@ -59,6 +70,7 @@ import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
 
+from harness import fast_path
 from harness.recorder import Recorder, gather
 from harness.system import ConfigError, Connection, System
 from harness.unit import Unit
@@ -84,6 +96,14 @@ class SimulationError(RuntimeError):
         self.recorder = recorder
 
 
+def _failure(unit: str, t: float, phase: str, e: BaseException) -> SimulationError:
+    return SimulationError(
+        f"unit {unit!r} failed at t = {t:.6g} s ({phase}): {type(e).__name__}: {e}",
+        unit=unit,
+        time=t,
+    )
+
+
 class SignalView(Mapping[str, float]):
     """Read-only current values by canonical name or ``"unit.name"`` (for stop conditions)."""
 
@@ -107,6 +127,7 @@ class Master:
     ``progress(t, t_end)`` is called every ``progress_every`` base steps;
     ``stop_condition(t, signals)`` (signals: :class:`SignalView`) is checked after the outputs
     of every ``stop_every``-th base step and ends the run early (successfully) when true.
+    ``fast_path=False`` keeps every step on the Python path (for debugging; same results).
     """
 
     def __init__(
@@ -117,6 +138,7 @@ class Master:
         progress_every: int = 1000,
         stop_condition: Callable[[float, SignalView], bool] | None = None,
         stop_every: int = 1,
+        fast_path: bool = True,
     ) -> None:
         system.validate()
         self.system = system
@@ -138,6 +160,12 @@ class Master:
         }
         self.early = [n for n in self.order if n in early]
         self.stopped_at: float | None = None
+        self.fast_path = fast_path
+        #: what the C fast path ran in the last run (see :mod:`harness.fast_path`): whole base
+        #: steps, calls for runs of them, segments of Python-run steps
+        self.fast_steps = 0
+        self.fast_chunks = 0
+        self.fast_segments = 0
 
     # -- ordering -------------------------------------------------------------------------
     def _direct(self, unit: str) -> dict[str, frozenset[str]]:
@@ -324,6 +352,16 @@ class Master:
             view_index[n] = i
         view = SignalView(view_index, buf)
 
+        rec_every = rec.every
+        prog, prog_every = self.progress, self.progress_every
+        stop, stop_every = self.stop_condition, self.stop_every
+        self.fast_steps = self.fast_chunks = self.fast_segments = 0
+        fast = None
+        if self.fast_path and not snap and rec_every > 1 and (stop is None or stop_every > 1):
+            fast = self._fast_plan(period, rate, plans)
+        fast_len: list[int] | None = None
+        steps = None
+
         started: list[Unit] = []
         current, phase, n = "", "initialize", 0
         t = t0
@@ -337,11 +375,36 @@ class Master:
                 current = name
                 lo, hi = span_of[name]
                 self._store(buf, lo, hi, units[name].get_outputs(), name, t0)
-            rec_every = rec.every
-            prog, prog_every = self.progress, self.progress_every
-            stop, stop_every = self.stop_condition, self.stop_every
+            if fast is not None:
+                fast_len, names, programs, mixed, segments = fast
+
+                def on_fail(t_: float, kind: int, ui: int, status: int) -> None:
+                    raise self._kernel_error(steps, t_, kind, ui, status, buf, span_of)
+
+                try:
+                    steps = fast_path.FmuSteps(
+                        fast_path.kernel(),
+                        [(nm, units[nm], span_of[nm], in_idx[nm], rate[nm] * h) for nm in names],
+                        programs, segments, t0, h, buf, on_fail)
+                    schedule.update(mixed)
+                except Exception as e:  # e.g. an FMU wrapper without FMPy's function table
+                    log.warning("master fast path off for this run: %s: %s", type(e).__name__, e)
+                    fast_len = steps = None
             isfinite = math.isfinite
             while True:
+                if fast_len is not None:  # a run of steps for the C kernel (harness.fast_path)
+                    fl = fast_len[n % period]
+                    if fl and n < n_end and n % rec_every and (stop is None or n % stop_every):
+                        k = min(fl, n_end - n, rec_every - n % rec_every)
+                        if stop is not None:
+                            k = min(k, stop_every - n % stop_every)
+                        if prog is not None:
+                            k = min(k, prog_every - n % prog_every)
+                        steps.run(buf, n, k)  # raises the Python path's error on a failure
+                        n += k
+                        if prog is not None and n % prog_every == 0:
+                            prog(t0 + n * h, t_end)
+                        continue
                 t = t0 + n * h
                 r = n % period
                 plan = schedule.get(r)
@@ -388,15 +451,97 @@ class Master:
             e.recorder = rec
             raise
         except Exception as e:
-            raise SimulationError(
-                f"unit {current!r} failed at t = {t:.6g} s ({phase}): {type(e).__name__}: {e}",
-                unit=current,
-                time=t,
-                recorder=rec,
-            ) from e
+            err = _failure(current, t, phase, e)
+            err.recorder = rec
+            raise err from e
         finally:
+            if steps is not None:
+                self.fast_chunks, self.fast_steps = steps.chunk_calls, steps.chunk_steps
+                self.fast_segments = steps.segment_calls
             self._shutdown(started, failed)
         return rec
+
+    def _kernel_error(
+        self, steps: fast_path.FmuSteps, t: float, kind: int, ui: int, status: int,
+        buf: list[float], span_of: dict[str, tuple[int, int]]
+    ) -> SimulationError:
+        """The error the Python path raises for the kernel's failing call."""
+        name, u = steps.units[ui][0], steps.units[ui][1]
+        phase, call = fast_path.OP_INFO[kind]
+        if status < 0:  # a non-finite output: the checked store raises the named error
+            lo, hi = span_of[name]
+            self._store(buf, lo, hi, u._out_val_r[:], name, t)
+        e = u._fail(call, status)
+        err = _failure(name, t, phase, e)
+        err.__cause__ = e
+        return err
+
+    def _fast_plan(
+        self, period: int, rate: dict[str, int], plans: Callable[[int], tuple[list, list, list]]
+    ) -> tuple | None:
+        """For the C kernel (:mod:`harness.fast_path`), or None when it has nothing to do:
+        ``fast_len[r]``, how many consecutive residues from ``r`` only units it can drive take
+        part in; the kernel units; the programs of those residues; every residue's Python plan
+        with each run of at least ``MIN_SEGMENT`` FMI calls of kernel units in a phase made
+        one :class:`~harness.fast_path.Segment`; the segments."""
+        if period > 100_000 or fast_path.disabled_by_env():
+            return None
+        units = self.system.units
+        cap = {nm: fast_path.capable(units[nm]) for nm in self.order}
+        ok = [all(cap[nm] for nm in self.order if r % rate[nm] == 0) for r in range(period)]
+        if not any(ok) or fast_path.kernel() is None:
+            return None
+        names = [nm for nm in self.order if cap[nm]]
+        ix = {nm: i for i, nm in enumerate(names)}
+        fp = fast_path
+
+        def ops_of(ph: int, e: tuple) -> list[tuple[int, int]]:
+            i = ix[e[0]]
+            if ph == 0:
+                return [(fp.OP_GET0, i)]
+            if ph == 1:
+                return [(fp.OP_SET1, i)] * bool(e[2]) + [(fp.OP_GET1, i)]
+            return [(fp.OP_SET3, i)] * bool(e[2]) + [(fp.OP_STEP, i)]
+
+        # a segment's plan entry, shaped like the phase's entries (it stores no outputs itself)
+        entry = (lambda g: (g.name, g, 0, 0), lambda g: (g.name, g, False, None, 0, 0),
+                 lambda g: (g.name, g, False, None, 0.0))
+        programs: list[list[tuple[int, int]] | None] = []
+        mixed: dict[int, tuple[list, list, list]] = {}
+        segments: list[fast_path.Segment] = []
+        for r in range(period):
+            plan = plans(r)
+            programs.append(
+                [op for ph in range(3) for e in plan[ph] for op in ops_of(ph, e)] if ok[r] else None
+            )
+            new = []
+            for ph, entries in enumerate(plan):
+                out: list = []
+                run: list = []
+                for e in [*entries, None]:
+                    if e is not None and cap[e[0]]:
+                        run.append(e)
+                        continue
+                    ops = [op for x in run for op in ops_of(ph, x)]
+                    if len(ops) >= fast_path.MIN_SEGMENT:
+                        segments.append(seg := fast_path.Segment(ops))
+                        out.append(entry[ph](seg))
+                    else:
+                        out += run
+                    run = []
+                    if e is not None:
+                        out.append(e)
+                new.append(out)
+            mixed[r] = (new[0], new[1], new[2])
+        if all(ok):
+            fast_len = [1 << 30] * period  # k fits the kernel's int
+        else:
+            fast_len = [0] * period
+            c = 0
+            for i in range(2 * period - 1, -1, -1):
+                c = c + 1 if ok[i % period] else 0
+                fast_len[i % period] = c
+        return fast_len, names, programs, mixed, segments
 
     def _store(
         self, buf: list[float], lo: int, hi: int, y: Sequence[float], unit: str, t: float
