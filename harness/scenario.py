@@ -108,7 +108,7 @@ class Scenario:
 #: communication steps a scenario may set ([rates] table), s, and their defaults
 DEFAULT_RATES = {
     "controller": 0.01,
-    "driver": 0.005,
+    "driver": 0.01,
     "road": 0.01,
     "traffic": 0.01,
     "risk": 0.01,
