@@ -15,17 +15,19 @@ from pathlib import Path
 import numpy as np
 
 from reports.regress import (
+    INPUT_ERRORS,
     REPO_BASELINES,
     RegressError,
     Tolerances,
+    add_input_arguments,
     baseline_path,
     compare_signal,
     downsample,
     load_tolerances,
     read_baseline,
 )
-from reports.results import ResultsError, scenario_folders
-from reports.timeseries import Series, TimeSeriesError, read_timeseries, write_timeseries
+from reports.results import scenario_folders
+from reports.timeseries import Series, read_timeseries, write_timeseries
 
 
 def _downsample(result: Series, tols: Tolerances, source: Path) -> Series:
@@ -77,14 +79,11 @@ def update(results_dir: str | Path, baselines: str | Path = REPO_BASELINES,
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="scmil baseline update",
                                  description=__doc__.splitlines()[0])
-    ap.add_argument("results", type=Path, help="results folder written by 'scmil run'")
-    ap.add_argument("--baselines", type=Path, default=REPO_BASELINES,
-                    help=f"baseline folder (default: {REPO_BASELINES})")
-    ap.add_argument("--tolerances", type=Path, help="default: BASELINES/tolerances.toml")
+    add_input_arguments(ap)
     args = ap.parse_args(argv)
     try:
         lines = update(args.results, args.baselines, args.tolerances)
-    except (RegressError, ResultsError, TimeSeriesError) as exc:
+    except INPUT_ERRORS as exc:
         print(f"scmil baseline update: error: {exc}", file=sys.stderr)
         return 2
     print("\n".join(lines))

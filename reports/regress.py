@@ -259,17 +259,26 @@ def _write_junit(path: Path, verdicts: Mapping[str, list[SignalVerdict]]) -> Non
     write_junit(path, suites, name="scmil regress")
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="scmil regress", description=__doc__.splitlines()[0])
+#: what can go wrong reading results, baselines or tolerances (exit status 2, message printed)
+INPUT_ERRORS = (RegressError, ResultsError, TimeSeriesError)
+
+
+def add_input_arguments(ap: argparse.ArgumentParser) -> None:
+    """The results / baselines / tolerances arguments of ``scmil regress`` and ``baseline``."""
     ap.add_argument("results", type=Path, help="results folder written by 'scmil run'")
     ap.add_argument("--baselines", type=Path, default=REPO_BASELINES,
                     help=f"baseline folder (default: {REPO_BASELINES})")
     ap.add_argument("--tolerances", type=Path, help="default: BASELINES/tolerances.toml")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="scmil regress", description=__doc__.splitlines()[0])
+    add_input_arguments(ap)
     ap.add_argument("--junit", type=Path, help="also write the verdicts as JUnit XML here")
     args = ap.parse_args(argv)
     try:
         verdicts = regress(args.results, args.baselines, args.tolerances)
-    except (RegressError, ResultsError, TimeSeriesError) as exc:
+    except INPUT_ERRORS as exc:
         print(f"scmil regress: error: {exc}", file=sys.stderr)
         return 2
     failed: dict[str, list[str]] = {}
