@@ -30,6 +30,7 @@ from pathlib import Path
 
 from fmus import modeldesc
 from fmus.spec import FmuSpec
+from harness.errors import cli_message
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 REPO_ROOT = PACKAGE_DIR.parent
@@ -350,7 +351,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             built = build_all(args.out, args.only)
     except (BuildError, modeldesc.ModelDescriptionError) as e:
-        print(f"scmil build: error: {e}", file=sys.stderr)
+        print(cli_message(e), file=sys.stderr)
         return 1
     for name, path in built.items():
         print(f"{name}: {path}")

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
+from harness.errors import UserError
+
 CAUSALITIES = ("parameter", "tunable", "input", "output", "local", "constant")
 TYPES = ("Real", "Integer")
 _C_CAUSALITY = {
@@ -74,7 +76,7 @@ _SYMBOLS: dict[str, tuple[tuple[int, ...], float]] = {
 _UNIT_TOKEN = re.compile(r"^([A-Za-z]+)(-?\d+)?$")
 
 
-class ModelDescriptionError(ValueError):
+class ModelDescriptionError(UserError):
     """A variables.toml is invalid; the message names the file, the variable and the key."""
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from harness.errors import cli_message
 from reports.regress import (
     INPUT_ERRORS,
     REPO_BASELINES,
@@ -84,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         lines = update(args.results, args.baselines, args.tolerances)
     except INPUT_ERRORS as exc:
-        print(f"scmil baseline update: error: {exc}", file=sys.stderr)
+        print(cli_message(exc), file=sys.stderr)
         return 2
     print("\n".join(lines))
     return 0

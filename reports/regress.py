@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
+from harness.errors import UserError, cli_message
 from reports.results import ResultsError, scenario_folders
 from reports.timeseries import Series, TimeSeriesError, read_timeseries, resample
 
@@ -30,7 +31,7 @@ REPO_BASELINES = Path(__file__).resolve().parent.parent / "tests" / "baselines"
 _TOL_KEYS = {"abs", "rel", "time", "clip", "unit", "why"}
 
 
-class RegressError(ValueError):
+class RegressError(UserError):
     """Baselines, tolerances or results that cannot be compared (not a deviation)."""
 
 
@@ -279,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         verdicts = regress(args.results, args.baselines, args.tolerances)
     except INPUT_ERRORS as exc:
-        print(f"scmil regress: error: {exc}", file=sys.stderr)
+        print(cli_message(exc), file=sys.stderr)
         return 2
     failed: dict[str, list[str]] = {}
     for stem, vs in verdicts.items():

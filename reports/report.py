@@ -19,6 +19,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from harness.errors import cli_message
 from reports.figures import LANE_WIDTH, plot_birds_eye, plot_figure4
 from reports.html import Image, Row, Section, flatten, render_html, write_html
 from reports.junit import Case, Suite, write_junit
@@ -234,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
         paths = write_report(args.results, args.out, cat)
         data = json.loads(paths["summary"].read_text(encoding="utf-8"))
     except (ResultsError, TimeSeriesError, CatalogueError, UnknownRequirementError) as exc:
-        print(f"scmil report: error: {exc}", file=sys.stderr)
+        print(cli_message(exc), file=sys.stderr)
         return 2
     for stem, sc in data["scenarios"].items():
         n = len(sc["verdicts"])

@@ -15,6 +15,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from harness.errors import UserError
+
 DEFAULT_CATALOGUE = Path(__file__).with_name("requirements.toml")
 
 OPS = ("<=", ">=", "<", ">", "between")
@@ -23,11 +25,11 @@ _KNOWN_KEYS = set(_REQUIRED_KEYS) | {"unit"}
 _OP_TEXT = {"<=": "≤", ">=": "≥", "<": "<", ">": ">"}
 
 
-class CatalogueError(ValueError):
+class CatalogueError(UserError):
     """The requirements catalogue is malformed (names file, requirement and key)."""
 
 
-class UnknownRequirementError(KeyError):
+class UnknownRequirementError(UserError, KeyError):
     """A requirement ID is not in the catalogue."""
 
     def __str__(self) -> str:  # KeyError would print the repr with quotes

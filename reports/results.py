@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from harness.errors import UserError
 from reports.requirements import (
     Requirement,
     Verdict,
@@ -27,7 +28,7 @@ from reports.timeseries import read_timeseries
 REQUIRED_FILES = ("timeseries.csv", "metrics.json", "run.json")
 
 
-class ResultsError(ValueError):
+class ResultsError(UserError):
     """A results folder is missing, incomplete or malformed."""
 
 

@@ -13,8 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
+from harness.errors import UserError
 
-class TimeSeriesError(ValueError):
+
+class TimeSeriesError(UserError):
     """A time-series file is missing or malformed."""
 
 

@@ -35,10 +35,10 @@ from harness.can.config import (
     load_config,
 )
 from harness.can.wheel_sim import WheelSimulator
-from harness.master import Master, SimulationError
-from harness.recorder import Recorder
-from harness.system import System
-from harness.unit import Port, PythonUnit
+from harness.cosim.master import Master, SimulationError
+from harness.cosim.recorder import Recorder
+from harness.cosim.system import System
+from harness.cosim.unit import Port, PythonUnit
 
 H = 0.01  # frame cycle = unit step
 DB = CanDatabase()

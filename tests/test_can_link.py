@@ -12,14 +12,14 @@ import pytest
 from harness.can.codec import WHEEL_ANGLE, FaultKind, Mode
 from harness.can.config import Supervision
 from harness.can.link import insert_can_link
-from harness.master import Master
-from harness.recorder import Recorder
-from harness.run import REPO, build_system, judge
+from harness.cosim.master import Master
+from harness.cosim.recorder import Recorder
+from harness.cosim.system import ConfigError
 from harness.scenario import load_scenario
-from harness.system import ConfigError
+from harness.scenario.runner import REPO, build_system, judge
 
 pytestmark = pytest.mark.usefixtures("built_fmus")
-SCENARIO = REPO / "harness" / "scenarios" / "lane_keep_curve.toml"
+SCENARIO = REPO / "harness" / "scenario" / "scenarios" / "lane_keep_curve.toml"
 _ch = itertools.count()
 
 

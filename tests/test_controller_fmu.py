@@ -218,7 +218,8 @@ def test_disabled_controller_and_bad_step(fmu_path) -> None:
 
 
 def test_portmap_fits_the_fmu_and_the_horizon(fmu_path) -> None:
-    from harness.portmap import PORTMAP_DIR, bind, load_portmap
+    from harness.fmi.portmap import bind, load_portmap
+    from harness.scenario.bundled import PORTMAP_DIR
 
     md = read_model_description(str(fmu_path))
     pm = bind(load_portmap(PORTMAP_DIR / "SharedController.toml"), md, fmu_path)
@@ -227,7 +228,7 @@ def test_portmap_fits_the_fmu_and_the_horizon(fmu_path) -> None:
     assert sorted(fmu_inputs) == sorted(b.variable for b in pm.inputs)
     outs = {b.name for b in pm.outputs}
     assert {"T_assist", "LoHA", "LoSA", "mpc_status", "mpc_iterations", "solve_time"} <= outs
-    # harness.run reads the horizon facts from the FMU's constants
+    # harness.scenario.runner reads the horizon facts from the FMU's constants
     const = {v.name: v for v in md.modelVariables if v.variability == "constant"}
     assert int(const["N"].start) == P.N and float(const["Ts"].start) == P.Ts
     assert float(const["Ts_ctrl"].start) == P.Ts_ctrl

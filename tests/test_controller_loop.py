@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from controller.params import load_params
-from harness.bench_mpc import lane_keeping_loop
+from harness.commands.bench_mpc import lane_keeping_loop
 
 P = load_params()
 

@@ -17,10 +17,11 @@ import pytest
 from fmpy import read_model_description
 from scipy.integrate import solve_ivp
 
-from harness.master import Master
-from harness.profile_unit import ProfileUnit
-from harness.recorder import Recorder
-from harness.simulate import PROFILE_DIR, open_loop_system
+from harness.cosim.master import Master
+from harness.cosim.recorder import Recorder
+from harness.scenario.bundled import PROFILE_DIR
+from harness.scenario.open_loop import open_loop_system
+from harness.world.profile_unit import ProfileUnit
 
 
 @pytest.fixture(scope="session")

@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from harness.driver import DriverEvent, DriverParams, DriverUnit
-from harness.road import Road, Segment
+from harness.world.driver import DriverEvent, DriverParams, DriverUnit
+from harness.world.road import Road, Segment
 
 ROAD = Road([Segment(3000.0)])
 
@@ -173,12 +173,12 @@ def test_disabled_driver_applies_no_torque() -> None:
     assert all(o["T_driver"] == 0.0 and o["intention"] == 0.0 for _, o in outs)
 
 
-# -- ego speed keeping (the driver's longitudinal side, harness.speed) --------------------------
+# -- ego speed keeping (the driver's longitudinal side, harness.world.speed) ------------------
 
 def test_speed_pi_on_a_point_mass_matches_the_analytic_response() -> None:
     """m*v' = Fx with Fx = m*(kp*e + ki*int e): e'' + kp*e' + ki*e = 0, e(0) = e0,
     e'(0) = -kp*e0 (the P part acts at once). Underdamped for kp^2 < 4*ki."""
-    from harness.speed import SpeedUnit
+    from harness.world.speed import SpeedUnit
 
     kp, ki, m, e0 = 0.8, 0.5, 1500.0, 2.0
     unit = SpeedUnit(22.0, mass=m, kp=kp, ki=ki, fx_min=-1e9, fx_max=1e9)
@@ -200,7 +200,7 @@ def test_speed_pi_on_a_point_mass_matches_the_analytic_response() -> None:
 
 
 def test_speed_saturation_antiwindup_and_lead_following() -> None:
-    from harness.speed import SpeedUnit
+    from harness.world.speed import SpeedUnit
 
     unit = SpeedUnit(30.0, mass=1000.0, kp=1.0, ki=1.0, fx_max=2000.0, follow_lead=True,
                      d0=8.0, t_gap=1.0, tau=4.0)

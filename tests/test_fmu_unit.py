@@ -10,12 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness.fmu_unit import FmuArchiveError, FmuError, FmuUnit, check_archive
-from harness.master import SimulationError, simulate
-from harness.portmap import PortMapError, default_portmap, load_portmap
-from harness.profile_unit import ProfileUnit
-from harness.recorder import Recorder
-from harness.system import ConfigError, System
+from harness.cosim.master import SimulationError, simulate
+from harness.cosim.recorder import Recorder
+from harness.cosim.system import ConfigError, System
+from harness.fmi.fmu_unit import FmuArchiveError, FmuError, FmuUnit, check_archive
+from harness.fmi.portmap import PortMapError, load_portmap
+from harness.scenario.bundled import default_portmap
+from harness.world.profile_unit import ProfileUnit
 
 
 @pytest.fixture(scope="session")

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from harness.master import Master, SimulationError, simulate
-from harness.profile_unit import ProfileError, ProfileUnit, read_profile_csv
-from harness.recorder import Recorder
-from harness.system import ConfigError, Connection, System
-from harness.unit import Port, PythonUnit
+from harness.cosim.master import Master, SimulationError, simulate
+from harness.cosim.recorder import Recorder
+from harness.cosim.system import ConfigError, Connection, System
+from harness.cosim.unit import Port, PythonUnit
+from harness.world.profile_unit import ProfileError, ProfileUnit, read_profile_csv
 
 
 class Clock(PythonUnit):

@@ -15,13 +15,13 @@ import pytest
 
 from fmus.build import build_fmu
 from fmus.spec import FmuSpec
-from harness import fast_path
-from harness.fmu_unit import FmuUnit
-from harness.master import Master, SimulationError
-from harness.profile_unit import ProfileUnit
-from harness.recorder import Recorder
-from harness.simulate import open_loop_system
-from harness.system import System
+from harness.cosim import fast_path
+from harness.cosim.master import Master, SimulationError
+from harness.cosim.recorder import Recorder
+from harness.cosim.system import System
+from harness.fmi.fmu_unit import FmuUnit
+from harness.scenario.open_loop import open_loop_system
+from harness.world.profile_unit import ProfileUnit
 
 TIMING = {"solve_time", "solve_cpu_time", "step_time"}  # computing time, differs run to run
 
@@ -111,8 +111,8 @@ def test_chunks_stop_at_progress_stop_checks_and_records(plant_fmus):
 
 
 def test_closed_loop_scenario_fast_equals_python(built_fmus):
-    from harness.run import build_system
     from harness.scenario import load_scenario
+    from harness.scenario.runner import build_system
 
     sc = load_scenario("overtake_high_risk")
     runs = {}
@@ -157,18 +157,18 @@ def test_no_compiler_falls_back_to_the_python_path_with_one_warning(plant_fmus, 
                                                                      caplog):
     monkeypatch.setattr(fast_path, "_kernel", None)  # not loaded yet in this process
     monkeypatch.setenv("CC", "/nonexistent/cc")
-    with caplog.at_level("WARNING", logger="harness.fast_path"):
+    with caplog.at_level("WARNING", logger="harness.cosim.fast_path"):
         m, fast = _run(_open_loop(plant_fmus), True, 0.5)
         m2, _ = _run(_open_loop(plant_fmus), True, 0.5)
     assert m.fast_steps == m2.fast_steps == 0
-    warned = [r for r in caplog.records if r.name == "harness.fast_path"]
+    warned = [r for r in caplog.records if r.name == "harness.cosim.fast_path"]
     assert len(warned) == 1 and "fast path off" in warned[0].getMessage()
     _m, py = _run(_open_loop(plant_fmus), False, 0.5)
     _same(fast, py)
 
 
 def test_not_engaged_for_scaled_port_maps_or_wrapped_units(plant_fmus, tmp_path):
-    from harness.simulate import default_portmap
+    from harness.scenario.bundled import default_portmap
 
     text = default_portmap("Vehicle").read_text()
     line = 'x = { variable = "x", unit = "m" }'

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from harness.metrics import compute_metrics, event_times, json_safe
+from reports.metrics import compute_metrics, event_times, json_safe
 
 DT = 0.01
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from harness import bench_mpc
+from harness.commands import bench_mpc
 
 
 def test_bench_mpc_runs_and_reports(capsys) -> None:

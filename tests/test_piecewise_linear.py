@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from harness.profile_unit import piecewise_linear
+from harness.world.profile_unit import piecewise_linear
 
 
 def test_matches_numpy_interp_inside_and_holds_outside() -> None:

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness import run
+from harness.commands import run
 from reports import baseline, regress
 from reports.regress import REPO_BASELINES, downsample, load_tolerances
 from reports.timeseries import read_timeseries
@@ -36,7 +36,7 @@ def _run(scenarios: list[Path], out: Path) -> None:
 def runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """(unchanged results, results with steering damping B x 1.3) of the three scenarios."""
     root = tmp_path_factory.mktemp("closed_loop")
-    scenarios = [REPO / "harness" / "scenarios" / f"{s}.toml" for s in STEMS]
+    scenarios = [REPO / "harness" / "scenario" / "scenarios" / f"{s}.toml" for s in STEMS]
     _run(scenarios, root / "nominal")
     damped_dir = root / "damped_scenarios"
     damped_dir.mkdir()

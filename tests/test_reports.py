@@ -92,7 +92,7 @@ def test_traceability_block(rendered: tuple[Path, Path, str]) -> None:
     _, out, _ = rendered
     text = (out / "report.html").read_text(encoding="utf-8")
     for needle in ("0123456789abcdef", "cd" * 32, "{1234-vehicle}", "ab" * 32,
-                   "harness/scenarios/overtake_low_risk.toml", "fmpy", "gcc", "steering.B",
+                   "harness/scenario/scenarios/overtake_low_risk.toml", "fmpy", "gcc", "steering.B",
                    "Linux-x86_64", "git dirty"):
         assert needle in text, needle
 

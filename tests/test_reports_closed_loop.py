@@ -15,14 +15,14 @@ import lxml.html
 import matplotlib.image
 import pytest
 
-from harness import run
+from harness.commands import run
 from harness.scenario import load_scenario
 from reports import report
 from reports.html import PNG_MAGIC
 from reports.junit import validate_junit
 
 REPO = Path(__file__).resolve().parents[1]
-SCENARIOS = [REPO / "harness" / "scenarios" / f"{s}.toml"
+SCENARIOS = [REPO / "harness" / "scenario" / "scenarios" / f"{s}.toml"
              for s in ("overtake_high_risk", "overtake_low_risk", "overtake_return")]
 
 

@@ -61,7 +61,7 @@ def make_results(root: Path, stems: tuple[str, ...] = ("overtake_low_risk",),
             "verdicts": [v.to_dict() for v in verdicts],
             "passed": all(v.passed for v in verdicts)}, indent=2), encoding="utf-8")
         (d / "run.json").write_text(json.dumps({
-            "scenario": {"path": f"harness/scenarios/{stem}.toml", "sha256": "ab" * 32},
+            "scenario": {"path": f"harness/scenario/scenarios/{stem}.toml", "sha256": "ab" * 32},
             "fmus": {"Vehicle": {"path": "fmus/build/Vehicle.fmu", "sha256": "cd" * 32,
                                  "guid": "{1234-vehicle}"}},
             "parameters": {"lane_width": 3.5, "steering.B": 0.5},

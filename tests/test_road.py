@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.special import fresnel
 
-from harness.road import Road, RoadUnit, Segment, wrap_angle
+from harness.world.road import Road, RoadUnit, Segment, wrap_angle
 
 
 @pytest.mark.parametrize("radius", [500.0, -300.0])

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.run import main
+from harness.commands.run import main
 
 
 def _load(folder: Path) -> tuple[dict, dict, np.ndarray]:

@@ -14,8 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from harness.run import RunResult, main, run_scenario
+from harness.commands.run import main
 from harness.scenario import load_scenario
+from harness.scenario.runner import RunResult, run_scenario
 
 SCENARIOS = ("overtake_high_risk", "overtake_low_risk", "overtake_return", "lane_keep_curve")
 #: robustness grid: vehicle mass x tyre cornering stiffness (both axles), the corners of
@@ -148,7 +149,7 @@ def test_scmil_run_refuses_a_bad_scenario(tmp_path: Path, capsys) -> None:
 
 def test_a_failing_run_keeps_its_partial_results(built_fmus, tmp_path: Path,
                                                  monkeypatch) -> None:
-    from harness.driver import DriverUnit
+    from harness.world.driver import DriverUnit
 
     original = DriverUnit.step
 

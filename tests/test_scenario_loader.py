@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from harness.scenario import SCENARIO_DIR, ScenarioError, load_scenario
+from harness.scenario import ScenarioError, load_scenario
+from harness.scenario.bundled import SCENARIO_DIR
 
 BUNDLED = sorted(SCENARIO_DIR.glob("*.toml"))
 

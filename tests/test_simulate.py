@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness import simulate as sim
-from harness.simulate import PROFILE_DIR
+from harness.commands import simulate as sim
+from harness.scenario.bundled import PROFILE_DIR
 
 
 @pytest.fixture(scope="session")

@@ -10,9 +10,9 @@ import pytest
 from scipy.integrate import quad
 from scipy.optimize import brentq
 
-from harness.risk import RiskUnit, polygon_clearance, rect_clearance, time_to_collision
-from harness.road import Road, Segment
-from harness.traffic import TrafficUnit, TrafficVehicle, footprint
+from harness.world.risk import RiskUnit, polygon_clearance, rect_clearance, time_to_collision
+from harness.world.road import Road, Segment
+from harness.world.traffic import TrafficUnit, TrafficVehicle, footprint
 
 
 def _outputs(unit):

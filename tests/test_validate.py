@@ -13,8 +13,9 @@ import lxml.html
 import numpy as np
 import pytest
 
-from harness import reference_models as refm
-from harness import validate
+from harness.commands import validate as validate_cmd
+from harness.validation import reference_models as refm
+from harness.validation import suite as validate
 from reports.html import PNG_MAGIC
 from reports.junit import validate_junit
 
@@ -29,7 +30,7 @@ def report(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, str, Path]:
     out = tmp_path_factory.mktemp("validation")
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        code = validate.main(["--out", str(out), "--duration", "5"])
+        code = validate_cmd.main(["--out", str(out), "--duration", "5"])
     return code, buf.getvalue(), out
 
 
@@ -121,5 +122,5 @@ def test_missing_parts_are_reported_not_available(tmp_path: Path) -> None:
 
 
 def test_bad_scenario_argument(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
-    assert validate.main(["--out", str(tmp_path), "--scenario", str(tmp_path / "x.toml")]) == 2
+    assert validate_cmd.main(["--out", str(tmp_path), "--scenario", str(tmp_path / "x.toml")]) == 2
     assert "scenario not found" in capsys.readouterr().err

@@ -16,7 +16,7 @@ import pytest
 
 from fmus.build import build_fmu, ensure_built
 from fmus.spec import FmuSpec
-from harness.run import main
+from harness.commands.run import main
 from harness.scenario import load_scenario
 
 HERE = Path(__file__).with_name("third_party_vehicle")
@@ -58,7 +58,7 @@ def test_swapped_vehicle_without_its_port_map_is_refused(tp_fmu: Path, tmp_path:
     rc, res = _run(tmp_path, "--fmu", f"Vehicle={tp_fmu}")
     err = capsys.readouterr().err
     assert rc == 2 and not res.exists()
-    assert "harness/portmaps/Vehicle.toml" in err and "TpVehicle.fmu" in err
+    assert "harness/scenario/portmaps/Vehicle.toml" in err and "TpVehicle.fmu" in err
     assert "[inputs] delta: FMU variable 'delta' not found" in err
 
 
@@ -73,7 +73,7 @@ def test_mistyped_variable_in_a_port_map_is_named(tp_fmu: Path, tmp_path: Path,
 
 
 def test_plant_overrides_go_through_the_aliases(tp_fmu: Path, tmp_path: Path) -> None:
-    from harness.run import build_system
+    from harness.scenario.runner import build_system
 
     sc_file = tmp_path / "heavy.toml"
     src = (Path(load_scenario("lane_keep_curve").path)).read_text()

@@ -55,7 +55,7 @@ from harness.can.codec import (
     Mode,
 )
 from harness.can.config import BridgeConfig, CanConfigError, Supervision, load_config
-from harness.unit import Port, PythonUnit
+from harness.cosim.unit import Port, PythonUnit
 
 log = logging.getLogger(__name__)
 

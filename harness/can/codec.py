@@ -18,6 +18,7 @@ import can
 import cantools
 
 from harness.can.crc import e2e_crc
+from harness.errors import UserError
 
 DBC_PATH = Path(__file__).with_name("scmil.dbc")
 
@@ -54,7 +55,7 @@ class FaultKind(IntEnum):
         return self.name.lower()
 
 
-class DbcError(ValueError):
+class DbcError(UserError):
     """A DBC that does not follow the scmil frame rules; the message names file and frame."""
 
 

@@ -16,10 +16,12 @@ from typing import Any
 
 import can
 
+from harness.errors import UserError
+
 DEFAULT_CONFIG = Path(__file__).with_name("config.toml")
 
 
-class CanConfigError(ValueError):
+class CanConfigError(UserError):
     """A CAN configuration that cannot be used; the message says what and where."""
 
 

@@ -1,7 +1,8 @@
 """Put a CAN link into an existing closed loop: controller <-> CAN <-> steering wheel unit.
 
-:func:`insert_can_link` rewires a :class:`~harness.system.System` (e.g. the scenario loop of
-``harness.run.build_system``) so that the controller no longer reads the wheel unit directly:
+:func:`insert_can_link` rewires a :class:`~harness.cosim.system.System` (e.g. the
+scenario loop of ``harness.scenario.runner.build_system``) so that the controller no longer
+reads the wheel unit directly:
 
 * wheel ``theta``, ``omega`` and the driver's ``T_driver`` that fed the controller go
   wheel unit -> :class:`~harness.can.wheel_sim.WheelEndpoint` -> bus ->
@@ -23,7 +24,7 @@ import can
 
 from harness.can.bridge import CanWheelUnit
 from harness.can.wheel_sim import WheelEndpoint
-from harness.system import ConfigError, Connection, System
+from harness.cosim.system import ConfigError, Connection, System
 
 _COMMAND = ("T_assist", "LoHA", "LoSA")
 

@@ -37,7 +37,7 @@ from harness.can.codec import (
     CanDatabase,
     FrameError,
 )
-from harness.unit import Port, PythonUnit
+from harness.cosim.unit import Port, PythonUnit
 
 FAULTS = ("drop", "stop", "freeze_counter", "counter_jump", "corrupt_crc", "wrong_dlc")
 _EPS = 1e-9

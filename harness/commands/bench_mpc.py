@@ -34,14 +34,14 @@ def lane_keeping_loop(fmu_paths: Mapping[str, Path], t_end: float, speed: float 
     ``ttc_left(t)`` are open-loop profiles (default: no driver, no traffic); ``controller``
     sets SharedController parameters."""
     from controller.params import load_params
-    from harness.fmu_unit import FmuUnit
-    from harness.master import Master
-    from harness.portmap import PORTMAP_DIR
-    from harness.recorder import Recorder
-    from harness.road import Road, RoadUnit, Segment
-    from harness.speed import SpeedUnit
-    from harness.system import System
-    from harness.unit import Port, PythonUnit
+    from harness.cosim.master import Master
+    from harness.cosim.recorder import Recorder
+    from harness.cosim.system import System
+    from harness.cosim.unit import Port, PythonUnit
+    from harness.fmi.fmu_unit import FmuUnit
+    from harness.scenario.bundled import PORTMAP_DIR
+    from harness.world.road import Road, RoadUnit, Segment
+    from harness.world.speed import SpeedUnit
 
     P = load_params()
 

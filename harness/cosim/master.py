@@ -14,8 +14,8 @@ Direct dependencies
 Evaluation order
     A connection ``A.y -> B.u`` orders A before B when some output of B depends on ``u`` and
     ``A.y`` is not a state output. Units are sorted topologically on these connections; ties
-    follow the order units were given to the :class:`~harness.system.System`. A connection from
-    a state output never constrains the order: if its source comes after a feedthrough
+    follow the order units were given to the :class:`~harness.cosim.system.System`. A connection
+    from a state output never constrains the order: if its source comes after a feedthrough
     destination, the source's outputs are read first (phase 0), which is exact because they
     depend on its state only.
 
@@ -49,8 +49,8 @@ step past ``t_end``.
 
 Fast path: a run of base steps at which only FMUs with plain port maps (identity, all Real)
 are at a communication point, and nothing is recorded, no stop condition checked and no
-progress callback due, goes to a C kernel (:mod:`harness.fast_path`) that makes exactly the FMI
-calls of phases 0-3 above, in the same order with the same arguments: results are
+progress callback due, goes to a C kernel (:mod:`harness.cosim.fast_path`) that makes exactly the
+FMI calls of phases 0-3 above, in the same order with the same arguments: results are
 bit-identical. It switches itself off where it cannot apply (other units due, scaled or
 Integer ports, delayed connections, recording every base step, no C compiler) and on request
 (``Master(..., fast_path=False)``, ``SCMIL_NO_FAST_PATH=1``). While it is on, the steps the
@@ -70,10 +70,10 @@ import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
 
-from harness import fast_path
-from harness.recorder import Recorder, gather
-from harness.system import ConfigError, Connection, System
-from harness.unit import Unit
+from harness.cosim import fast_path
+from harness.cosim.recorder import Recorder, gather
+from harness.cosim.system import ConfigError, Connection, System
+from harness.cosim.unit import Unit
 
 log = logging.getLogger(__name__)
 
@@ -161,7 +161,7 @@ class Master:
         self.early = [n for n in self.order if n in early]
         self.stopped_at: float | None = None
         self.fast_path = fast_path
-        #: what the C fast path ran in the last run (see :mod:`harness.fast_path`): whole base
+        #: what the C fast path ran in the last run (see :mod:`harness.cosim.fast_path`): whole base
         #: steps, calls for runs of them, segments of Python-run steps
         self.fast_steps = 0
         self.fast_chunks = 0
@@ -392,7 +392,7 @@ class Master:
                     fast_len = steps = None
             isfinite = math.isfinite
             while True:
-                if fast_len is not None:  # a run of steps for the C kernel (harness.fast_path)
+                if fast_len is not None:  # a run of steps for the C kernel (fast_path)
                     fl = fast_len[n % period]
                     if fl and n < n_end and n % rec_every and (stop is None or n % stop_every):
                         k = min(fl, n_end - n, rec_every - n % rec_every)
@@ -479,11 +479,11 @@ class Master:
     def _fast_plan(
         self, period: int, rate: dict[str, int], plans: Callable[[int], tuple[list, list, list]]
     ) -> tuple | None:
-        """For the C kernel (:mod:`harness.fast_path`), or None when it has nothing to do:
+        """For the C kernel (:mod:`harness.cosim.fast_path`), or None when it has nothing to do:
         ``fast_len[r]``, how many consecutive residues from ``r`` only units it can drive take
         part in; the kernel units; the programs of those residues; every residue's Python plan
         with each run of at least ``MIN_SEGMENT`` FMI calls of kernel units in a phase made
-        one :class:`~harness.fast_path.Segment`; the segments."""
+        one :class:`~harness.cosim.fast_path.Segment`; the segments."""
         if period > 100_000 or fast_path.disabled_by_env():
             return None
         units = self.system.units

@@ -17,6 +17,7 @@ import sys
 import time
 from pathlib import Path
 
+from harness.errors import cli_message
 from harness.scenario import ScenarioError, load_scenario
 
 DEFAULT = ("overtake_high_risk", "overtake_low_risk", "overtake_return", "lane_keep_curve",
@@ -26,7 +27,7 @@ GOAL = ("overtake_high_risk", 50.0)
 
 def bench(stems: list[str], repeat: int) -> list[dict[str, float | str]]:
     from fmus.build import ensure_built
-    from harness.run import simulate_scenario
+    from harness.scenario.runner import simulate_scenario
 
     fmus = ensure_built()
     rows = []
@@ -61,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rows = bench(args.scenarios, args.repeat)
     except ScenarioError as e:
-        print(f"scmil bench scenarios: {e}", file=sys.stderr)
+        print(cli_message(e), file=sys.stderr)
         return 2
     print(f"{'scenario':<26} {'sim [s]':>8} {'wall med [s]':>13} {'min':>7} {'max':>7} "
           f"{'setup [s]':>10} {'x real time':>12}")

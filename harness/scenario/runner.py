@@ -1,4 +1,4 @@
-"""``scmil run SCENARIO... --out DIR``: closed-loop runs of scenario files, with results.
+"""Closed-loop runs of scenarios: build the system, simulate, judge, write the results folder.
 
 The loop (one system per scenario, every connection explicit below)::
 
@@ -11,13 +11,11 @@ The loop (one system per scenario, every connection explicit below)::
 Per scenario it writes ``DIR/<stem>/timeseries.csv`` (every output of every unit, canonical
 names), ``metrics.json`` (metrics, verdicts, passed; for a scenario with a manual baseline run
 in the same invocation, the baseline's metrics under ``"baseline"``), ``run.json`` (provenance)
-and ``figure4.png``. The exit status is 1 when a requirement fails or a run fails (its partial
-results are kept), 2 for a bad scenario file or command line (the call's other scenarios still run).
+and ``figure4.png``. The command is :mod:`harness.commands.run`.
 """
 
 from __future__ import annotations
 
-import argparse
 import datetime as _dt
 import hashlib
 import json
@@ -33,16 +31,16 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from harness.driver import DriverUnit
-from harness.metrics import compute_metrics, json_safe
-from harness.risk import RiskUnit
-from harness.road import RoadUnit
-from harness.scenario import Scenario, ScenarioError, load_scenario
-from harness.speed import SpeedUnit
-from harness.system import ConfigError, System
-from harness.traffic import TrafficUnit
+from harness.cosim.system import ConfigError, System
+from harness.scenario import Scenario, ScenarioError
+from harness.world.driver import DriverUnit
+from harness.world.risk import RiskUnit
+from harness.world.road import RoadUnit
+from harness.world.speed import SpeedUnit
+from harness.world.traffic import TrafficUnit
+from reports.metrics import compute_metrics, json_safe
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 PLANT_UNITS = {"Vehicle": "vehicle", "Steering": "steering"}
 FMU_MODELS = ("Vehicle", "Steering", "SharedController")
 
@@ -123,12 +121,13 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     """Units, connections and rates of the closed loop of ``sc``.
 
     ``fmu_paths`` / ``portmaps`` map a model name (Vehicle, Steering, SharedController) to its
-    FMU and port map; the defaults are the project's built FMUs and ``harness/portmaps/``. A
-    swapped-in FMU's map must alias the parameters the runner sets (Vehicle: x0, y0, psi0,
-    vx0, m) when the FMU names them differently.
+    FMU and port map; the defaults are the project's built FMUs and
+    ``harness/scenario/portmaps/``. A swapped-in FMU's map must alias the parameters the
+    runner sets (Vehicle: x0, y0, psi0, vx0, m) when the FMU names them differently.
     """
-    from harness.fmu_unit import FmuUnit
-    from harness.portmap import PORTMAP_DIR, load_portmap
+    from harness.fmi.fmu_unit import FmuUnit
+    from harness.fmi.portmap import load_portmap
+    from harness.scenario.bundled import PORTMAP_DIR
 
     if fmu_paths is None:
         from fmus.build import ensure_built
@@ -228,8 +227,8 @@ def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     virtual bus (the DBC's frames with counter + CRC and the bridge's supervision) instead of
     directly (:func:`harness.can.link.insert_can_link`).
     """
-    from harness.master import Master, SimulationError
-    from harness.recorder import Recorder
+    from harness.cosim.master import Master, SimulationError
+    from harness.cosim.recorder import Recorder
 
     built = build_system(sc, fmu_paths, portmaps)
     buses: tuple[Any, ...] = ()
@@ -380,83 +379,3 @@ def add_baselines(results: Sequence[RunResult]) -> None:
         doc = json.loads(path.read_text(encoding="utf-8"))
         doc["baseline"] = {"scenario": r.scenario.stem, "metrics": json_safe(r.metrics)}
         path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
-
-
-def _fmt(v: float | None) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "—"
-    return f"{v:.4g}"
-
-
-def _model_paths(items: Sequence[str], option: str) -> dict[str, Path]:
-    """``["Vehicle=my.fmu", ...]`` -> ``{"Vehicle": Path("my.fmu")}``, every file checked."""
-    out: dict[str, Path] = {}
-    for item in items:
-        model, sep, path = item.partition("=")
-        if not sep or not path:
-            raise ConfigError(f"{option} {item!r}: expected MODEL=PATH")
-        if model not in FMU_MODELS:
-            raise ConfigError(f"{option} {item!r}: unknown model {model!r}; one of "
-                              f"{', '.join(FMU_MODELS)}")
-        if not Path(path).is_file():
-            raise ConfigError(f"{option} {item!r}: no such file {path}")
-        out[model] = Path(path)
-    return out
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="scmil run", description=__doc__.split("\n")[0])
-    ap.add_argument("scenarios", nargs="+", metavar="SCENARIO",
-                    help="scenario files (or names of bundled ones, e.g. overtake_high_risk)")
-    ap.add_argument("--out", type=Path, default=Path("results"), help="results folder")
-    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
-    ap.add_argument("--no-figure", action="store_true", help="skip figure4.png")
-    ap.add_argument("--fmu", action="append", default=[], metavar="MODEL=PATH",
-                    help=f"use this FMU for MODEL ({', '.join(FMU_MODELS)}), e.g. a third-party "
-                         "vehicle; repeatable")
-    ap.add_argument("--portmap", action="append", default=[], metavar="MODEL=MAP",
-                    help="port map (TOML) for MODEL; a swapped-in FMU needs one unless its "
-                         "variables carry the canonical names; repeatable")
-    ap.add_argument("--can-link", action="store_true",
-                    help="route wheel angle/rate/driver torque and the assist command through a "
-                         "virtual CAN bus (DBC frames with counter + CRC, frame supervision)")
-    args = ap.parse_args(argv)
-    try:
-        fmu_over = _model_paths(args.fmu, "--fmu")
-        portmaps = _model_paths(args.portmap, "--portmap")
-        scenarios = [load_scenario(p) for p in args.scenarios]
-    except (ScenarioError, ConfigError) as e:
-        print(f"scmil run: {e}", file=sys.stderr)
-        return 2
-    from fmus.build import ensure_built
-    own = [m for m in FMU_MODELS if m not in fmu_over]
-    fmu_paths = {**(ensure_built(own) if own else {}), **fmu_over}
-    results = []
-    status = 0
-    for sc in scenarios:
-        try:
-            r = run_scenario(sc, args.out, fmu_paths, progress=not args.no_progress,
-                             figure=not args.no_figure, portmaps=portmaps,
-                             can_link=args.can_link)
-        except (ScenarioError, ConfigError) as e:  # this one cannot be built: run the rest
-            print(f"scmil run: {e}", file=sys.stderr)
-            status = 2
-            continue
-        results.append(r)
-        mark = "PASS" if r.passed else "FAIL"
-        print(f"{mark} {sc.stem}: {len(r.verdicts)} requirement(s), "
-              f"{sc.duration:g} s simulated in {r.wall_time:.2f} s -> {r.out_dir}")
-        if r.error:
-            print(f"  run failed: {r.error}")
-        for v in r.verdicts:
-            flag = "ok  " if v.passed else "FAIL"
-            print(f"  {flag} {v.id:<18} {v.metric:<26} {_fmt(v.measured):>10}  "
-                  f"(required {v.limit_text()})")
-        if not r.passed:
-            status = max(status, 1)
-    add_baselines(results)
-    return status
-
-
-if __name__ == "__main__":
-    sys.exit(main())

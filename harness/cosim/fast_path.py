@@ -17,17 +17,14 @@ import hashlib
 import logging
 import os
 import subprocess
-import sys
 import tempfile
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from harness.recorder import gather
-from harness.unit import Unit
-
-if TYPE_CHECKING:
-    from harness.fmu_unit import FmuUnit
+from harness.cosim.recorder import gather
+from harness.cosim.unit import Unit
 
 log = logging.getLogger(__name__)
 
@@ -114,21 +111,34 @@ def kernel() -> Any:
     return _kernel or None
 
 
+@dataclass
+class KernelHandle:
+    """What the kernel needs to make a unit's FMI calls itself: an FMI 2.0 instance, its
+    ``fmi2SetReal`` / ``fmi2GetReal`` / ``fmi2DoStep`` addresses and the unit's preallocated
+    value-reference / value arrays (inputs, outputs: all Real, no scale or offset).
+
+    A unit that can be driven so says ``kernel_capable() -> True`` (before ``initialize``) and
+    gives its handle from ``kernel_handle()`` (after). ``unit._t`` is the unit's last
+    communication point: the kernel's runs write it back, as the unit's own ``step`` would.
+    """
+
+    component: int
+    set_real: int
+    get_real: int
+    do_step: int
+    in_vr: Any
+    in_val: Any
+    n_in: int
+    out_vr: Any
+    out_val: Any
+    n_out: int
+
+
 def capable(u: Unit) -> bool:
-    """Can the kernel stand in for this unit's calls? An FmuUnit with plain port maps whose
-    master-facing methods are FmuUnit's own (not overridden or wrapped)."""
-    mod = sys.modules.get("harness.fmu_unit")  # not imported: there is no FmuUnit to drive
-    if mod is None:
-        return False
-    FmuUnit = mod.FmuUnit  # noqa: N806
-    if not isinstance(u, FmuUnit) or not (u._in_plain and u._out_plain):
-        return False
-    cls = type(u)
-    for m in ("set_inputs", "get_outputs", "step", "update"):
-        if m in vars(u):
-            return False
-    return (cls.set_inputs is FmuUnit.set_inputs and cls.get_outputs is FmuUnit.get_outputs
-            and cls.step is FmuUnit.step and cls.update is Unit.update)
+    """Can the kernel stand in for this unit's calls? Only a unit that offers a
+    :class:`KernelHandle` (the FMU units do, when their port maps are plain)."""
+    ask = getattr(u, "kernel_capable", None)
+    return bool(ask is not None and ask())
 
 
 def _addr(obj: Any) -> int:
@@ -171,7 +181,7 @@ class FmuSteps:
     which raises.
     """
 
-    def __init__(self, fns: Any, units: Sequence[tuple[str, FmuUnit, tuple[int, int],
+    def __init__(self, fns: Any, units: Sequence[tuple[str, Unit, tuple[int, int],
                                                           Sequence[int], float]],
                  programs: Sequence[Sequence[tuple[int, int]] | None],
                  segments: Sequence[Segment], t0: float, h: float, buf: list[float],
@@ -205,12 +215,10 @@ class FmuSteps:
         for i, (_name, u, (lo, _hi), ins, hk) in enumerate(self.units):
             in_loc = (_I * max(1, len(ins)))(*[where[s] for s in ins])
             keep.append(in_loc)
-            f = u._fmu._functions
-            cu[i] = _Unit(u._comp.value if hasattr(u._comp, "value") else u._comp,
-                          _addr(f["fmi2SetReal"]), _addr(f["fmi2GetReal"]),
-                          _addr(f["fmi2DoStep"]), _addr(u._in_vr_r), _addr(u._in_val_r),
-                          _addr(in_loc), u._n_in_r, u._n_out_r, _addr(u._out_vr_r),
-                          _addr(u._out_val_r), where[lo] if u._n_out_r else 0, hk)
+            kh = u.kernel_handle()
+            cu[i] = _Unit(kh.component, kh.set_real, kh.get_real, kh.do_step,
+                          _addr(kh.in_vr), _addr(kh.in_val), _addr(in_loc), kh.n_in, kh.n_out,
+                          _addr(kh.out_vr), _addr(kh.out_val), where[lo] if kh.n_out else 0, hk)
         flat: list[int] = []
         rstart = [0]
         for prog in programs:

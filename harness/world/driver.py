@@ -39,8 +39,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from harness.road import Road
-from harness.unit import Port, PythonUnit
+from harness.cosim.unit import Port, PythonUnit
+from harness.world.road import Road
 
 
 @dataclass(frozen=True)

@@ -18,13 +18,14 @@ import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
-from harness.unit import Port, Unit
+from harness.cosim.unit import Port, Unit
+from harness.errors import UserError
 
 #: relative tolerance when checking that a communication step is k times the base step
 _STEP_RTOL = 1e-9
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError):
     """A system (or port map) configuration that cannot run; the message says what and where."""
 
 
@@ -36,7 +37,7 @@ class Connection:
     src_port: str
     dst_unit: str
     dst_port: str
-    #: explicitly requested one-step delay (see harness.master: loop breaking)
+    #: explicitly requested one-step delay (see harness.cosim.master: loop breaking)
     delayed: bool = False
 
     @property

@@ -19,7 +19,6 @@ exit status 1 when a check fails or is not available, 0 when all pass.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import math
@@ -35,13 +34,13 @@ from pathlib import Path
 
 import numpy as np
 
-from harness import reference_models as refm
+from harness.validation import reference_models as refm
 from reports.html import Image, Row, Section, render_html, write_html
 from reports.junit import Case, Suite, write_junit
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 DEFAULT_OUT = REPO / "results" / "validation"
-DETERMINISM_SCENARIO = REPO / "harness" / "scenarios" / "overtake_high_risk.toml"
+DETERMINISM_SCENARIO = REPO / "harness" / "scenario" / "scenarios" / "overtake_high_risk.toml"
 
 # Tolerances, with why:
 #: plant FMU vs reference, max |error| / max(range, floor): the FMUs integrate with RK4 at
@@ -498,11 +497,11 @@ def _plant_cosim(paths: Mapping[str, Path], h: float, t_end: float) -> dict[str,
     """Vehicle + Steering coupled through the harness master at communication step ``h``, the
     driver torque a smooth 0.5 Hz sine (a slalom) so the coupling is exercised continuously."""
     try:
-        from harness.fmu_unit import FmuUnit
-        from harness.master import simulate
-        from harness.recorder import Recorder
-        from harness.system import System
-        from harness.unit import Port, PythonUnit
+        from harness.cosim.master import simulate
+        from harness.cosim.recorder import Recorder
+        from harness.cosim.system import System
+        from harness.cosim.unit import Port, PythonUnit
+        from harness.fmi.fmu_unit import FmuUnit
     except ImportError as exc:
         raise NotAvailable(f"harness co-simulation: {exc}") from None
 
@@ -588,8 +587,8 @@ def check_determinism(paths: Mapping[str, Path], scenario: Path | None,
 def _scenario_series(path: Path, paths: Mapping[str, Path], duration: float | None,
                      plant_step: float | None = None) -> dict[str, np.ndarray]:
     try:
-        from harness.run import simulate_scenario
         from harness.scenario import load_scenario
+        from harness.scenario.runner import simulate_scenario
     except ImportError as exc:
         raise NotAvailable(f"scenario runner: {exc}") from None
     sc = load_scenario(path)
@@ -749,32 +748,3 @@ def write_validation(sections: list[Section], out: Path) -> dict[str, Path]:
              "summary": out / "validation.json"}
     paths["summary"].write_text(json.dumps(summary, indent=2), encoding="utf-8")
     return paths
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="scmil validate", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=DEFAULT_OUT,
-                    help=f"output folder (default: {DEFAULT_OUT})")
-    ap.add_argument("--scenario", type=Path, default=DETERMINISM_SCENARIO,
-                    help="scenario run twice for the determinism check")
-    ap.add_argument("--duration", type=float, default=None,
-                    help="cut the determinism scenario to this many seconds (faster)")
-    args = ap.parse_args(argv)
-    if not args.scenario.is_file():
-        print(f"scmil validate: error: scenario not found: {args.scenario}", file=sys.stderr)
-        return 2
-    sections = run_checks(args.scenario, args.duration)
-    paths = write_validation(sections, args.out)
-    for s in sections:
-        c = s.counts
-        bad = [r.id for r in s.rows if r.status != "pass"]
-        print(f"{s.title}: {s.status.upper()} ({c['pass']} passed, {c['fail']} failed, "
-              f"{c['n/a']} n/a)" + (f": {', '.join(bad)}" if bad else ""))
-    print(f"report: {paths['html']}")
-    print(f"junit:  {paths['junit']}")
-    print(f"json:   {paths['summary']}")
-    return 0 if all(s.status == "pass" for s in sections) else 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

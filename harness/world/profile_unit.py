@@ -16,10 +16,11 @@ import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from harness.unit import Port, PythonUnit
+from harness.cosim.unit import Port, PythonUnit
+from harness.errors import UserError
 
 
-class ProfileError(ValueError):
+class ProfileError(UserError):
     """A malformed profile file; the message names file, line and column."""
 
 

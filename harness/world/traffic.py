@@ -3,7 +3,7 @@
 Each vehicle is a point moving along the road's arc length ``s`` at the speed of its profile
 (piecewise linear in time, held after the last point), at the lateral offset of its lane's
 centre. Its global pose follows from the road geometry; its footprint is a rectangle of the
-given length and width centred on that pose (used by :mod:`harness.risk`).
+given length and width centred on that pose (used by :mod:`harness.world.risk`).
 """
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from harness.profile_unit import piecewise_linear
-from harness.road import Road
-from harness.unit import Port, PythonUnit
+from harness.cosim.unit import Port, PythonUnit
+from harness.world.profile_unit import piecewise_linear
+from harness.world.road import Road
 
 
 @dataclass(frozen=True)

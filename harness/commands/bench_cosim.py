@@ -25,10 +25,10 @@ import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
-from harness.master import Master
-from harness.profile_unit import ProfileUnit
-from harness.recorder import Recorder
-from harness.simulate import open_loop_system
+from harness.cosim.master import Master
+from harness.cosim.recorder import Recorder
+from harness.scenario.open_loop import open_loop_system
+from harness.world.profile_unit import ProfileUnit
 
 T_DRIVER = 1.0  # N.m, constant: a steady left turn keeps every signal non-trivial
 

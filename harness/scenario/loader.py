@@ -3,7 +3,7 @@
 Every problem is a :class:`ScenarioError` naming the file, the key (dotted path, e.g.
 ``traffic[2].speed``) and what is wrong: unknown key (with a close-name suggestion), wrong
 type, out of range, missing, unknown requirement ID. The format is documented in
-``docs/architecture.md`` ("Scenarios") and by the files in ``harness/scenarios/``.
+``docs/architecture.md`` ("Scenarios") and by the files in ``harness/scenario/scenarios/``.
 """
 
 from __future__ import annotations
@@ -16,14 +16,14 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from harness.driver import DriverEvent, DriverParams
-from harness.road import Road, Segment
-from harness.traffic import TrafficVehicle
+from harness.errors import UserError
+from harness.scenario.bundled import SCENARIO_DIR
+from harness.world.driver import DriverEvent, DriverParams
+from harness.world.road import Road, Segment
+from harness.world.traffic import TrafficVehicle
 
-SCENARIO_DIR = Path(__file__).with_name("scenarios")
 
-
-class ScenarioError(ValueError):
+class ScenarioError(UserError):
     """A scenario file that cannot run; the message names the file, the key and the problem."""
 
 

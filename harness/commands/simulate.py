@@ -1,13 +1,13 @@
 """``scmil simulate``: open-loop vehicle + steering driven by input profiles from a CSV file.
 
-The system is ``profile`` (a :class:`~harness.profile_unit.ProfileUnit`) -> ``steering``
+The system is ``profile`` (a :class:`~harness.world.profile_unit.ProfileUnit`) -> ``steering``
 (``T_driver``, ``T_assist``) and ``vehicle`` (``Fx``); ``steering.delta -> vehicle.delta`` and
 ``vehicle.Fyf -> steering.Fyf``. Every profile column must name an input of exactly one of the
 two FMUs; inputs without a column keep their start values (``Fx`` = 0: coasting). Profiles are
 interpolated linearly between breakpoints (``--hold`` for zero-order hold). Results:
 ``DIR/timeseries.csv`` (``time`` + every output, canonical names) and ``DIR/timeseries.png``.
 
-Example: ``scmil simulate harness/profiles/steer_step.csv --duration 5 --out results/demo``
+Example: ``scmil simulate harness/scenario/profiles/steer_step.csv --duration 5 --out results/demo``
 """
 
 from __future__ import annotations
@@ -16,73 +16,16 @@ import argparse
 import logging
 import sys
 import time
-from collections.abc import Mapping
-from dataclasses import replace
 from pathlib import Path
 
-from harness.fmu_unit import FmuArchiveError, FmuError, FmuUnit
-from harness.master import Master, SimulationError
-from harness.portmap import PortMapError, default_portmap
-from harness.profile_unit import ProfileError, ProfileUnit
-from harness.recorder import Recorder
-from harness.system import ConfigError, System
-
-PROFILE_DIR = Path(__file__).with_name("profiles")
-
-
-def open_loop_system(
-    vehicle: str | Path,
-    steering: str | Path,
-    profile: ProfileUnit | None = None,
-    vehicle_portmap: str | Path | None = None,
-    steering_portmap: str | Path | None = None,
-    parameters: Mapping[str, Mapping[str, float]] | None = None,
-    base_step: float = 1e-3,
-    steps: Mapping[str, float] | None = None,
-) -> System:
-    """Vehicle + steering FMUs coupled, inputs from ``profile``; units named as below.
-
-    ``parameters`` maps unit name ('vehicle' / 'steering') to FMU parameter values. Port maps
-    default to the committed ones of the project's FMUs (``harness/portmaps/<model>.toml``)
-    when the FMU's model has one, else the identity map.
-    """
-    parameters = parameters or {}
-    unknown = set(parameters) - {"vehicle", "steering"}
-    if unknown:
-        raise ConfigError(f"parameters for unknown unit(s) {sorted(unknown)}: use vehicle/steering")
-    units = []
-    for name, path, pm in (
-        ("vehicle", vehicle, vehicle_portmap),
-        ("steering", steering, steering_portmap),
-    ):
-        if pm is None:
-            from harness.fmu_unit import check_archive
-
-            pm = default_portmap(check_archive(path).model_description.modelName)
-        units.append(FmuUnit(path, name=name, portmap=pm, parameters=parameters.get(name)))
-    veh, ste = units
-    conns = [("steering.delta", "vehicle.delta"), ("vehicle.Fyf", "steering.Fyf")]
-    if profile is not None:
-        units.insert(0, profile)
-        driven = {c[1] for c in conns}
-        for p in profile.outputs:
-            targets = [
-                u.name
-                for u in (veh, ste)
-                if any(i.name == p.name for i in u.inputs) and f"{u.name}.{p.name}" not in driven
-            ]
-            if len(targets) != 1:
-                what = "no free input" if not targets else f"inputs of both {targets}"
-                raise ConfigError(
-                    f"profile column {p.name!r} matches {what} "
-                    f"(free inputs: vehicle {[i.name for i in veh.inputs if i.name != 'delta']}, "
-                    f"steering {[i.name for i in ste.inputs if i.name != 'Fyf']})"
-                )
-            conns.append((f"{profile.name}.{p.name}", f"{targets[0]}.{p.name}"))
-        # a CSV carries no units: its values are in the unit of the input they drive
-        unit_of = {i.name: i.unit for u in (veh, ste) for i in u.inputs}
-        profile.outputs = tuple(replace(p, unit=unit_of[p.name]) for p in profile.outputs)
-    return System(units, conns, base_step=base_step, steps=steps)
+from harness.cosim.master import Master, SimulationError
+from harness.cosim.recorder import Recorder
+from harness.cosim.system import ConfigError
+from harness.errors import cli_message
+from harness.fmi.fmu_unit import FmuArchiveError, FmuError
+from harness.fmi.portmap import PortMapError
+from harness.scenario.open_loop import open_loop_system
+from harness.world.profile_unit import ProfileError, ProfileUnit
 
 
 def _parse_params(items: list[str]) -> dict[str, dict[str, float]]:
@@ -198,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
                 bar.close()
         wall = time.perf_counter() - t_wall
     except (ConfigError, ProfileError, PortMapError, FmuArchiveError) as e:
-        print(f"scmil simulate: error: {e}", file=sys.stderr)
+        print(cli_message(e), file=sys.stderr)
         return 2
     except SimulationError as e:
         out = e.recorder.to_csv(args.out / "timeseries.csv") if e.recorder else None
@@ -207,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"partial results ({len(e.recorder)} rows): {out}", file=sys.stderr)
         return 1
     except FmuError as e:
-        print(f"scmil simulate: error: {e}", file=sys.stderr)
+        print(cli_message(e), file=sys.stderr)
         return 1
     csv_path = rec.to_csv(args.out / "timeseries.csv")
     print(f"{duration:g} s simulated in {wall:.3f} s wall ({duration / wall:.0f}x real time)")

@@ -1,6 +1,6 @@
 """Port maps: bind the harness's canonical signals to an FMU's variables.
 
-A port map is a small TOML file per FMU (the project's own are in ``harness/portmaps/``)::
+A port map is a small TOML file per FMU (the project's own are in ``harness/scenario/portmaps/``)::
 
     [fmu]
     model = "Vehicle"                 # optional: the modelName it is written for (checked)
@@ -37,10 +37,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from harness.system import ConfigError, normalize_unit
+from harness.cosim.system import ConfigError, normalize_unit
 
 #: where the port maps of the project's own FMUs live (``<modelName>.toml``)
-PORTMAP_DIR = Path(__file__).with_name("portmaps")
 
 _ENTRY_KEYS = {"variable", "unit", "fmu_unit", "scale", "offset", "safe", "description"}
 
@@ -156,12 +155,6 @@ def load_portmap(path: str | Path) -> PortMap:
     if not isinstance(params, dict) or not all(isinstance(v, str) for v in params.values()):
         raise PortMapError(f"{src}: [parameters] must map names to FMU variable names (strings)")
     return PortMap(sections["inputs"], sections["outputs"], dict(params), model, path)
-
-
-def default_portmap(model_name: str) -> Path | None:
-    """The committed port map of one of the project's FMUs, if there is one."""
-    p = PORTMAP_DIR / f"{model_name}.toml"
-    return p if p.is_file() else None
 
 
 def declared_unit(var: Any) -> str:

@@ -5,7 +5,7 @@ file, no absolute / ``..`` / symlink entries, a ``modelDescription.xml`` with ``
 and a CoSimulation interface, and a binary for this platform. Problems raise
 :class:`FmuArchiveError` naming the file and what is wrong.
 
-At construction the port map is bound (see :mod:`harness.portmap`) and every value reference is
+At construction the port map is bound (see :mod:`harness.fmi.portmap`) and every value reference is
 resolved once. Per step the unit makes one batched ``fmi2SetReal`` / ``fmi2GetReal`` (plus
 Integer ones when the map has Integer ports) on preallocated ctypes arrays, calling the FMI
 functions directly to keep Python overhead small. Any call returning fmi2Error / fmi2Fatal raises
@@ -42,9 +42,10 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
 )
 
-from harness.portmap import PortMap, bind, identity_portmap, load_portmap
-from harness.system import ConfigError
-from harness.unit import Port, Unit
+from harness.cosim.fast_path import KernelHandle
+from harness.cosim.system import ConfigError
+from harness.cosim.unit import Port, Unit
+from harness.fmi.portmap import PortMap, bind, identity_portmap, load_portmap
 
 log = logging.getLogger(__name__)
 
@@ -192,7 +193,7 @@ class FmuUnit(Unit):
     name:
         unit name; default: the FMU's model name.
     portmap:
-        a :class:`~harness.portmap.PortMap`, a port map file, or ``None`` for the identity map
+        a :class:`~harness.fmi.portmap.PortMap`, a port map file, or ``None`` for the identity map
         (every FMU input/output under its own name).
     parameters:
         values set before initialization, by FMU variable name or port map alias.
@@ -414,6 +415,29 @@ class FmuUnit(Unit):
             self._check(
                 f"fmi2Set{v.type}({v.name})", fn, self._comp, vr, 1, (ctypes.c_int * 1)(int(value))
             )
+
+    def kernel_capable(self) -> bool:
+        """The master's C fast path may make this unit's FMI calls itself when its port maps
+        are plain (identity, all Real) and its master-facing methods are FmuUnit's own."""
+        if not (self._in_plain and self._out_plain):
+            return False
+        cls = type(self)
+        if any(m in vars(self) for m in ("set_inputs", "get_outputs", "step", "update")):
+            return False
+        return (cls.set_inputs is FmuUnit.set_inputs and cls.get_outputs is FmuUnit.get_outputs
+                and cls.step is FmuUnit.step and cls.update is Unit.update)
+
+    def kernel_handle(self) -> KernelHandle:
+        """The instance's FMI functions and arrays for the fast path (after ``initialize``)."""
+        f = self._fmu._functions
+        comp = self._comp.value if hasattr(self._comp, "value") else self._comp
+
+        def addr(fn: Any) -> int:
+            return ctypes.cast(fn, ctypes.c_void_p).value or 0
+
+        return KernelHandle(comp, addr(f["fmi2SetReal"]), addr(f["fmi2GetReal"]),
+                            addr(f["fmi2DoStep"]), self._in_vr_r, self._in_val_r, self._n_in_r,
+                            self._out_vr_r, self._out_val_r, self._n_out_r)
 
     def set_inputs(self, values: Sequence[float]) -> None:
         if self._in_plain:

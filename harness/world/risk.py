@@ -17,8 +17,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from harness.traffic import TrafficVehicle
-from harness.unit import Port, PythonUnit
+from harness.cosim.unit import Port, PythonUnit
+from harness.world.traffic import TrafficVehicle
 
 Polygon = Sequence[tuple[float, float]]
 

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from harness.profile_unit import piecewise_linear
-from harness.unit import Port, PythonUnit
+from harness.cosim.unit import Port, PythonUnit
+from harness.world.profile_unit import piecewise_linear
 
 
 class SpeedUnit(PythonUnit):

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harness.unit import Port, PythonUnit
+from harness.cosim.unit import Port, PythonUnit
 
 #: knot spacing along the path, m
 _DS = 0.5

@@ -1,8 +1,8 @@
 """Recorder: unit outputs sampled every ``interval`` into preallocated numpy arrays.
 
 Column names are the canonical output names. When two units output the same name, the unit
-declared first in the :class:`~harness.system.System` keeps the plain name and every later one is
-qualified ``"unit.name"``. Every column can also be looked up as ``"unit.name"``.
+declared first in the :class:`~harness.cosim.system.System` keeps the plain name and every later
+one is qualified ``"unit.name"``. Every column can also be looked up as ``"unit.name"``.
 
 The master calls :meth:`bind` once (names and buffer indices), then :meth:`record` at each record
 time; a failed run leaves the rows recorded so far, so partial results are never lost
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.system import ConfigError
+from harness.cosim.system import ConfigError
 
 
 def gather(idx: Sequence[int]) -> Callable[[Sequence[float]], Sequence[float]]:

@@ -1,0 +1,1 @@
+"""One module per CLI command (``main(argv) -> int``) and the dispatcher :mod:`.cli`."""

@@ -1,0 +1,73 @@
+"""``scmil`` console command: a thin dispatcher to the modules that own each subcommand.
+
+Each subcommand lives in its own module exposing ``main(argv: list[str]) -> int``; modules are
+imported only when their command runs, so ``scmil --help`` stays fast and one broken optional
+part does not break the others.
+
+Errors: a :class:`harness.errors.UserError` escaping a command is printed as ``scmil: error:
+<where>: <what>`` (exit 2, no traceback; ``--debug`` before the command shows the traceback
+too). Anything else is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+from harness.errors import UserError, cli_message
+
+# command words -> (module, help). Two-word commands are keyed by both words.
+COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
+    ("build",): ("fmus.build", "build the FMUs into fmus/build/"),
+    ("simulate",): ("harness.commands.simulate",
+                    "run an open-loop system with input profiles from a CSV"),
+    ("run",): ("harness.commands.run", "run scenario files (closed loop) and write results"),
+    ("report",): ("reports.report", "write the V&V report (HTML, JUnit XML, JSON) of results"),
+    ("validate",): ("harness.commands.validate",
+                    "run the toolchain validation and write its report"),
+    ("regress",): ("reports.regress", "compare results with the baselines (tube tolerances)"),
+    ("baseline", "update"): ("reports.baseline", "rewrite the regression baselines from results"),
+    ("bench", "cosim"): ("harness.commands.bench_cosim",
+                         "master overhead against a bare FMPy loop"),
+    ("bench", "mpc"): ("harness.commands.bench_mpc", "benchmark the generated MPC solve time"),
+    ("bench", "scenarios"): ("harness.commands.bench_scenarios",
+                             "wall time and real-time factor"),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: scmil [--debug] COMMAND [options]", "", "commands:"]
+    for words, (_, text) in COMMANDS.items():
+        lines.append(f"  {' '.join(words):<18} {text}")
+    lines.append("")
+    lines.append("Run 'scmil COMMAND --help' for the options of one command.")
+    lines.append("--debug: show the traceback of a user error too.")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = False
+    while argv and argv[0] == "--debug":
+        debug = True
+        argv.pop(0)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(_usage())
+        return 0
+    for n in (2, 1):
+        key = tuple(argv[:n])
+        if key in COMMANDS:
+            try:
+                module = importlib.import_module(COMMANDS[key][0])
+                return int(module.main(argv[n:]) or 0)
+            except UserError as exc:
+                if debug:
+                    raise
+                print(cli_message(exc), file=sys.stderr)
+                return 2
+    print(f"scmil: error: {' '.join(argv[:2])!r}: unknown command\n\n{_usage()}", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
