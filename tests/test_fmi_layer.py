@@ -526,3 +526,29 @@ def test_each_instance_logs_to_its_own_environment(plant_fmus, open_fmu):
         a.set(delta=math.nan)
     assert [r.instance for r in a.callbacks.records] == ["a"]
     assert b.callbacks.records == []
+
+
+def test_fresh_controller_is_not_regenerated_and_a_source_change_is_seen(
+        built_fmus, tmp_path, monkeypatch):
+    """ensure_built decides the controller's staleness from its sources' hash, without running
+    CasADi; a different hash (any controller file, CasADi version, layer) means regenerate."""
+    import shutil
+
+    from fmus import build
+
+    src = built_fmus["SharedController"].parent
+    for name in ("SharedController.fmu", ".SharedController.inputs", ".SharedController.sources"):
+        shutil.copy(src / name, tmp_path / name)
+    calls = []
+
+    def generator(out_dir):
+        calls.append(out_dir)
+        raise build.BuildError("generator called")
+
+    monkeypatch.setattr(build, "controller_spec", generator)
+    got = build.ensure_built(["SharedController"], tmp_path)
+    assert got == {"SharedController": tmp_path / "SharedController.fmu"} and not calls
+    (tmp_path / ".SharedController.sources").write_text("0" * 64 + "\n")  # sources "changed"
+    with pytest.raises(build.BuildError, match="generator called"):
+        build.ensure_built(["SharedController"], tmp_path)
+    assert calls == [tmp_path]
