@@ -118,8 +118,10 @@ class KernelHandle:
     value-reference / value arrays (inputs, outputs: all Real, no scale or offset).
 
     A unit that can be driven so says ``kernel_capable() -> True`` (before ``initialize``) and
-    gives its handle from ``kernel_handle()`` (after). ``unit._t`` is the unit's last
-    communication point: the kernel's runs write it back, as the unit's own ``step`` would.
+    gives its handle from ``kernel_handle()`` (after); ``kernel_error(call, status)`` makes
+    the exception the unit itself would raise for a failed call. ``unit._t`` is the unit's
+    last communication point: the kernel's runs write it back, as the unit's own ``step``
+    would.
     """
 
     component: int

@@ -244,9 +244,45 @@ class Master:
 
     # -- running --------------------------------------------------------------------------
     def run(self, t_end: float, t0: float = 0.0) -> Recorder:
-        """Run the system; returns the recorder. Raises :class:`SimulationError` on failure."""
-        sysm = self.system
-        h = sysm.base_step
+        """Run the system; returns the recorder. Raises :class:`SimulationError` on failure.
+
+        The run in named parts: the step count, the value buffer's layout, the per-step plans,
+        the fast path's share of them, the units' initialization, then the stepping loop.
+        """
+        h = self.system.base_step
+        n_end = self._step_count(t0, t_end, h)
+        lay = _Layout.of(self.system, self.delayed)
+        rec = self.recorder
+        rec.bind(lay.out_list, list(range(lay.n_out)), h, n_end)
+        plans = _Plans(self, lay, h)
+        self.fast_steps = self.fast_chunks = self.fast_segments = 0
+        fast = None
+        stop, stop_every = self.stop_condition, self.stop_every
+        if self.fast_path and not lay.snap and rec.every > 1 and (stop is None or stop_every > 1):
+            fast = self._fast_plan(plans.period, plans.rate, plans.plan)
+        started: list[Unit] = []
+        steps = None
+        failed = True  # until the loop completes: also covers KeyboardInterrupt
+        try:
+            self._initialize(started, lay, t0)
+            if fast is not None:
+                steps = self._start_fast_path(fast, lay, plans, t0, h)
+            self._loop(lay, plans, steps, fast[0] if steps is not None else None,
+                       t0, h, n_end, t_end)
+            rec.complete = True
+            failed = False
+        except SimulationError as e:
+            e.recorder = rec
+            raise
+        finally:
+            if steps is not None:
+                self.fast_chunks, self.fast_steps = steps.chunk_calls, steps.chunk_steps
+                self.fast_segments = steps.segment_calls
+            self._shutdown(started, failed)
+        return rec
+
+    @staticmethod
+    def _step_count(t0: float, t_end: float, h: float) -> int:
         span = (t_end - t0) / h
         n_end = round(span)
         if n_end < 1 or abs(n_end - span) > 1e-6:
@@ -254,143 +290,66 @@ class Master:
                 f"duration {t_end - t0:g} s is not a positive integer multiple of the base step "
                 f"{h:g} s"
             )
-        units = sysm.units
-        # buffer layout: outputs of every unit (declaration order), then constants for
-        # unconnected inputs
-        slot: dict[tuple[str, str], int] = {}
-        out_list: list[tuple[str, str]] = []
-        buf: list[float] = []
-        span_of: dict[str, tuple[int, int]] = {}
-        for name, u in units.items():
-            lo = len(buf)
-            for p in u.outputs:
-                slot[(name, p.name)] = len(buf)
-                out_list.append((name, p.name))
-                buf.append(float(p.start))
-            span_of[name] = (lo, len(buf))
-        n_out = len(buf)
-        driver = {(c.dst_unit, c.dst_port): c for c in sysm.connections}
-        in_idx: dict[str, list[int]] = {}
-        for name, u in units.items():
-            idx = []
-            for p in u.inputs:
-                c = driver.get((name, p.name))
-                if c is not None:
-                    idx.append(slot[(c.src_unit, c.src_port)])
-                else:
-                    idx.append(len(buf))
-                    buf.append(sysm.fixed.get((name, p.name), float(p.start)))
-            in_idx[name] = idx
-        # A delayed input is read in phase 1 from a snapshot of its source taken at the start of
-        # the base step, i.e. the source's previous evaluation, whatever the evaluation order;
-        # stepping (phase 3) gets the current value like every other input.
-        snap: list[tuple[int, int]] = []  # (snapshot slot, source slot)
-        in_idx1 = {name: list(idx) for name, idx in in_idx.items()}
-        for c in self.delayed:
-            k = [p.name for p in units[c.dst_unit].inputs].index(c.dst_port)
-            snap.append((len(buf), in_idx[c.dst_unit][k]))
-            in_idx1[c.dst_unit][k] = len(buf)
-            buf.append(buf[in_idx[c.dst_unit][k]])
+        return n_end
+
+    def _initialize(self, started: list[Unit], lay: _Layout, t0: float) -> None:
+        """Every unit's ``initialize(t0)`` in evaluation order, then its outputs into the
+        buffer (the start values of the first step)."""
+        units = self.system.units
+        current = ""
+        try:
+            for current in self.order:
+                started.append(units[current])  # terminate() even if initialize() fails
+                units[current].initialize(t0)
+            for current in self.order:
+                lo, hi = lay.span_of[current]
+                self._store(lay.buf, lo, hi, units[current].get_outputs(), current, t0)
+        except SimulationError:
+            raise
+        except Exception as e:
+            raise _failure(current, t0, "initialize", e) from e
+
+    def _start_fast_path(self, fast: tuple, lay: _Layout, plans: _Plans, t0: float,
+                         h: float) -> fast_path.FmuSteps | None:
+        """The kernel's program for this run (None, with a warning, if a unit cannot give it
+        a handle); the Python plans of mixed steps then call the kernel for their segments."""
+        _fast_len, names, programs, mixed, segments = fast
+        units, buf = self.system.units, lay.buf
+        steps = None
+
+        def on_fail(t_: float, kind: int, ui: int, status: int) -> None:
+            raise self._kernel_error(steps, t_, kind, ui, status, buf, lay.span_of)
+
+        try:
+            steps = fast_path.FmuSteps(
+                fast_path.kernel(),
+                [(nm, units[nm], lay.span_of[nm], lay.in_idx[nm], plans.rate[nm] * h)
+                 for nm in names],
+                programs, segments, t0, h, buf, on_fail)
+        except Exception as e:  # e.g. an FMU wrapper without FMPy's function table
+            log.warning("master fast path off for this run: %s: %s", type(e).__name__, e)
+            return None
+        plans.schedule.update(mixed)
+        return steps
+
+    def _loop(self, lay: _Layout, plans: _Plans, steps: fast_path.FmuSteps | None,
+              fast_len: list[int] | None, t0: float, h: float, n_end: int,
+              t_end: float) -> None:
+        """The base steps 0 .. n_end. Per step (the hot loop: kept flat on purpose, every
+        attribute read once outside it): phase 0 state outputs of the early units, phase 1
+        inputs + outputs in evaluation order, record / stop check, phase 3 step every unit
+        at a communication point. Runs of steps only kernel units take part in go to the C
+        kernel in one call."""
+        buf, snap, schedule, make_plan = lay.buf, lay.snap, plans.schedule, plans.plan
+        period = plans.period
         rec = self.recorder
-        rec.bind(out_list, list(range(n_out)), h, n_end)
-        pos = {n: i for i, n in enumerate(self.order)}
-        early = set(self.early)
-
-        def final_at_phase1(c: Connection) -> bool:
-            """Is the value ``c`` carries final when its destination reads it in phase 1?"""
-            if c in self.delayed:
-                return False
-            return pos[c.src_unit] < pos[c.dst_unit] or (
-                c.src_unit in early and self._is_state_output(c.src_unit, c.src_port)
-            )
-
-        # Per-step plans, one per step residue modulo the lcm of the rates: only the units at a
-        # communication point appear, so the hot loop does no rate tests. Two calls are left
-        # out where they cannot change anything: a phase-0 read whose consumers are all idle at
-        # that step (the unit's phase-1 read gives the same state outputs), and a phase-3
-        # re-set of inputs whose late sources are idle (their buffer values did not move).
-        rate = {name: sysm.rate(name) for name in self.order}
-        period = math.lcm(*rate.values())
-        incoming = {name: [c for c in sysm.connections if c.dst_unit == name] for name in units}
-        early_for = {
-            name: [
-                c.dst_unit
-                for c in sysm.connections
-                if c.src_unit == name
-                and c not in self.delayed
-                and units[c.dst_unit].feedthrough
-                and pos[c.src_unit] >= pos[c.dst_unit]
-                and self._is_state_output(c.src_unit, c.src_port)
-            ]
-            for name in early
-        }
-        static = {}
-        for name in self.order:
-            u = units[name]
-            lo, hi = span_of[name]
-            ft = bool(u.feedthrough) and bool(u.inputs)
-            late_src = {c.src_unit for c in incoming[name] if not final_at_phase1(c)}
-            static[name] = (u, lo, hi, ft, gather(in_idx1[name]), gather(in_idx[name]),
-                            late_src)
-
-        def plans(r: int) -> tuple[list, list, list]:
-            active = [name for name in self.order if r % rate[name] == 0]
-            on = set(active)
-            p0, p1, p2 = [], [], []
-            for name in active:
-                u, lo, hi, ft, get1, get, late_src = static[name]
-                if name in early and any(d in on for d in early_for[name]):
-                    p0.append((name, u, lo, hi))
-                p1.append((name, u, ft, get1, lo, hi))
-                set_in = bool(u.inputs) and (not ft or any(s in on for s in late_src))
-                p2.append((name, u, set_in, get, rate[name] * h))
-            return p0, p1, p2
-
-        schedule: dict[int, tuple[list, list, list]] = {}
-        view_index = {f"{u}.{n}": i for i, (u, n) in enumerate(out_list)}
-        for i, (_u, n) in reversed(list(enumerate(out_list))):
-            view_index[n] = i
-        view = SignalView(view_index, buf)
-
         rec_every = rec.every
         prog, prog_every = self.progress, self.progress_every
         stop, stop_every = self.stop_condition, self.stop_every
-        self.fast_steps = self.fast_chunks = self.fast_segments = 0
-        fast = None
-        if self.fast_path and not snap and rec_every > 1 and (stop is None or stop_every > 1):
-            fast = self._fast_plan(period, rate, plans)
-        fast_len: list[int] | None = None
-        steps = None
-
-        started: list[Unit] = []
-        current, phase, n = "", "initialize", 0
-        t = t0
-        failed = True  # until the loop completes: also covers KeyboardInterrupt
+        view = lay.view() if stop is not None else None
+        isfinite = math.isfinite
+        current, phase, n, t = "", "step", 0, t0
         try:
-            for name in self.order:
-                current = name
-                started.append(units[name])  # terminate() even if initialize() fails half-way
-                units[name].initialize(t0)
-            for name in self.order:  # start values of the buffer: outputs after initialization
-                current = name
-                lo, hi = span_of[name]
-                self._store(buf, lo, hi, units[name].get_outputs(), name, t0)
-            if fast is not None:
-                fast_len, names, programs, mixed, segments = fast
-
-                def on_fail(t_: float, kind: int, ui: int, status: int) -> None:
-                    raise self._kernel_error(steps, t_, kind, ui, status, buf, span_of)
-
-                try:
-                    steps = fast_path.FmuSteps(
-                        fast_path.kernel(),
-                        [(nm, units[nm], span_of[nm], in_idx[nm], rate[nm] * h) for nm in names],
-                        programs, segments, t0, h, buf, on_fail)
-                    schedule.update(mixed)
-                except Exception as e:  # e.g. an FMU wrapper without FMPy's function table
-                    log.warning("master fast path off for this run: %s: %s", type(e).__name__, e)
-                    fast_len = steps = None
-            isfinite = math.isfinite
             while True:
                 if fast_len is not None:  # a run of steps for the C kernel (fast_path)
                     fl = fast_len[n % period]
@@ -409,18 +368,18 @@ class Master:
                 r = n % period
                 plan = schedule.get(r)
                 if plan is None:
-                    plan = schedule[r] = plans(r)
+                    plan = schedule[r] = make_plan(r)
                 plan0, plan1, plan2 = plan
-                for d, src in snap:
+                for d, src in snap:  # delayed inputs read the previous evaluation
                     buf[d] = buf[src]
-                phase = "state outputs"
+                phase = "state outputs"  # phase 0
                 for current, u, lo, hi in plan0:
                     u.update(t)
                     y = u.get_outputs()
                     if len(y) != hi - lo or not isfinite(sum(y)):
                         self._store(buf, lo, hi, y, current, t)
                     buf[lo:hi] = y
-                phase = "outputs"
+                phase = "outputs"  # phase 1
                 for current, u, set_in, get, lo, hi in plan1:
                     if set_in:
                         u.set_inputs(get(buf))
@@ -429,15 +388,15 @@ class Master:
                     if len(y) != hi - lo or not isfinite(sum(y)):
                         self._store(buf, lo, hi, y, current, t)
                     buf[lo:hi] = y
-                phase = "record"
+                phase = "record"  # phase 2
                 if n % rec_every == 0:
                     rec.record(t, buf)
                 if stop is not None and n % stop_every == 0 and stop(t, view):
                     self.stopped_at = t
-                    break
+                    return
                 if n == n_end:
-                    break
-                phase = "step"
+                    return
+                phase = "step"  # phase 3
                 for current, u, set_in, get, hk in plan2:  # noqa: B007 - read on error
                     if set_in:
                         u.set_inputs(get(buf))
@@ -445,21 +404,10 @@ class Master:
                 n += 1
                 if prog is not None and n % prog_every == 0:
                     prog(t0 + n * h, t_end)
-            rec.complete = True
-            failed = False
-        except SimulationError as e:
-            e.recorder = rec
+        except SimulationError:
             raise
         except Exception as e:
-            err = _failure(current, t, phase, e)
-            err.recorder = rec
-            raise err from e
-        finally:
-            if steps is not None:
-                self.fast_chunks, self.fast_steps = steps.chunk_calls, steps.chunk_steps
-                self.fast_segments = steps.segment_calls
-            self._shutdown(started, failed)
-        return rec
+            raise _failure(current, t, phase, e) from e
 
     def _kernel_error(
         self, steps: fast_path.FmuSteps, t: float, kind: int, ui: int, status: int,
@@ -470,8 +418,8 @@ class Master:
         phase, call = fast_path.OP_INFO[kind]
         if status < 0:  # a non-finite output: the checked store raises the named error
             lo, hi = span_of[name]
-            self._store(buf, lo, hi, u._out_val_r[:], name, t)
-        e = u._fail(call, status)
+            self._store(buf, lo, hi, u.kernel_handle().out_val[:], name, t)
+        e = u.kernel_error(call, status)
         err = _failure(name, t, phase, e)
         err.__cause__ = e
         return err
@@ -576,6 +524,128 @@ class Master:
                 u.terminate()
             except Exception:
                 log.exception("terminate() of unit %r failed", u.name)
+
+
+class _Layout:
+    """Where every value lives in the master's flat buffer: the outputs of every unit
+    (declaration order), then constants for unconnected inputs, then the snapshots of delayed
+    inputs; ``in_idx`` / ``in_idx1``: the slots a unit's inputs read when stepping / in
+    phase 1 (a delayed input reads its snapshot, taken at the start of the base step, i.e. the
+    source's previous evaluation whatever the order; stepping gets the current value)."""
+
+    def __init__(self) -> None:
+        self.buf: list[float] = []
+        self.out_list: list[tuple[str, str]] = []
+        self.span_of: dict[str, tuple[int, int]] = {}
+        self.in_idx: dict[str, list[int]] = {}
+        self.in_idx1: dict[str, list[int]] = {}
+        self.snap: list[tuple[int, int]] = []  # (snapshot slot, source slot)
+        self.n_out = 0
+
+    @classmethod
+    def of(cls, sysm: System, delayed: Sequence[Connection]) -> _Layout:
+        lay = cls()
+        buf = lay.buf
+        slot: dict[tuple[str, str], int] = {}
+        units = sysm.units
+        for name, u in units.items():
+            lo = len(buf)
+            for p in u.outputs:
+                slot[(name, p.name)] = len(buf)
+                lay.out_list.append((name, p.name))
+                buf.append(float(p.start))
+            lay.span_of[name] = (lo, len(buf))
+        lay.n_out = len(buf)
+        driver = {(c.dst_unit, c.dst_port): c for c in sysm.connections}
+        for name, u in units.items():
+            idx = []
+            for p in u.inputs:
+                c = driver.get((name, p.name))
+                if c is not None:
+                    idx.append(slot[(c.src_unit, c.src_port)])
+                else:
+                    idx.append(len(buf))
+                    buf.append(sysm.fixed.get((name, p.name), float(p.start)))
+            lay.in_idx[name] = idx
+        lay.in_idx1 = {name: list(idx) for name, idx in lay.in_idx.items()}
+        for c in delayed:
+            k = [p.name for p in units[c.dst_unit].inputs].index(c.dst_port)
+            lay.snap.append((len(buf), lay.in_idx[c.dst_unit][k]))
+            lay.in_idx1[c.dst_unit][k] = len(buf)
+            buf.append(buf[lay.in_idx[c.dst_unit][k]])
+        return lay
+
+    def view(self) -> SignalView:
+        """Current values by name for stop conditions (a repeated name: the first unit's)."""
+        index = {f"{u}.{n}": i for i, (u, n) in enumerate(self.out_list)}
+        for i, (_u, n) in reversed(list(enumerate(self.out_list))):
+            index[n] = i
+        return SignalView(index, self.buf)
+
+
+class _Plans:
+    """Per-step plans, one per step residue modulo the lcm of the rates: only the units at a
+    communication point appear, so the hot loop does no rate tests. Two calls are left out
+    where they cannot change anything: a phase-0 read whose consumers are all idle at that
+    step (the unit's phase-1 read gives the same state outputs), and a phase-3 re-set of
+    inputs whose late sources are idle (their buffer values did not move). ``plan(r)`` gives
+    the (phase 0, phase 1, phase 3) entries of residue ``r``; ``schedule`` caches them."""
+
+    def __init__(self, master: Master, lay: _Layout, h: float) -> None:
+        sysm = master.system
+        units = sysm.units
+        order = master.order
+        self.rate = {name: sysm.rate(name) for name in order}
+        self.period = math.lcm(*self.rate.values())
+        self.schedule: dict[int, tuple[list, list, list]] = {}
+        self._order, self._h = order, h
+        pos = {n: i for i, n in enumerate(order)}
+        early = set(master.early)
+        self._early = early
+
+        def final_at_phase1(c: Connection) -> bool:
+            """Is the value ``c`` carries final when its destination reads it in phase 1?"""
+            if c in master.delayed:
+                return False
+            return pos[c.src_unit] < pos[c.dst_unit] or (
+                c.src_unit in early and master._is_state_output(c.src_unit, c.src_port)
+            )
+
+        incoming = {name: [c for c in sysm.connections if c.dst_unit == name] for name in units}
+        self._early_for = {
+            name: [
+                c.dst_unit
+                for c in sysm.connections
+                if c.src_unit == name
+                and c not in master.delayed
+                and units[c.dst_unit].feedthrough
+                and pos[c.src_unit] >= pos[c.dst_unit]
+                and master._is_state_output(c.src_unit, c.src_port)
+            ]
+            for name in early
+        }
+        self._static = {}
+        for name in order:
+            u = units[name]
+            lo, hi = lay.span_of[name]
+            ft = bool(u.feedthrough) and bool(u.inputs)
+            late_src = {c.src_unit for c in incoming[name] if not final_at_phase1(c)}
+            self._static[name] = (u, lo, hi, ft, gather(lay.in_idx1[name]),
+                                  gather(lay.in_idx[name]), late_src)
+
+    def plan(self, r: int) -> tuple[list, list, list]:
+        rate, h = self.rate, self._h
+        active = [name for name in self._order if r % rate[name] == 0]
+        on = set(active)
+        p0, p1, p2 = [], [], []
+        for name in active:
+            u, lo, hi, ft, get1, get, late_src = self._static[name]
+            if name in self._early and any(d in on for d in self._early_for[name]):
+                p0.append((name, u, lo, hi))
+            p1.append((name, u, ft, get1, lo, hi))
+            set_in = bool(u.inputs) and (not ft or any(s in on for s in late_src))
+            p2.append((name, u, set_in, get, rate[name] * h))
+        return p0, p1, p2
 
 
 def simulate(

@@ -427,6 +427,10 @@ class FmuUnit(Unit):
         return (cls.set_inputs is FmuUnit.set_inputs and cls.get_outputs is FmuUnit.get_outputs
                 and cls.step is FmuUnit.step and cls.update is Unit.update)
 
+    def kernel_error(self, call: str, status: int) -> Exception:
+        """The error this unit raises for a failed FMI call the fast path made for it."""
+        return self._fail(call, status)
+
     def kernel_handle(self) -> KernelHandle:
         """The instance's FMI functions and arrays for the fast path (after ``initialize``)."""
         f = self._fmu._functions
