@@ -14,15 +14,17 @@ import numpy as np
 import pytest
 
 from harness.commands import validate as validate_cmd
+from harness.validation import common, determinism, plants
+from harness.validation import controller as vcontroller
+from harness.validation import convergence as vconvergence
 from harness.validation import reference_models as refm
-from harness.validation import suite as validate
 from reports.html import PNG_MAGIC
 from reports.junit import validate_junit
 
 
 @pytest.fixture(scope="module")
 def paths() -> dict[str, Path]:
-    return validate.fmu_paths()
+    return common.fmu_paths()
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +68,7 @@ def test_report_files_are_well_formed(report: tuple[int, str, Path]) -> None:
 
 def _steering_step(paths: dict[str, Path]) -> dict[str, np.ndarray]:
     zero = {"T_driver": 0.0, "T_assist": 0.0, "Fyf": 0.0}
-    return validate.run_fmu(paths["Steering"], {"T_fric": 0.0},
+    return common.run_fmu(paths["Steering"], {"T_fric": 0.0},
                             [(0.0, zero), (0.1, {**zero, "T_driver": 2.0})], 1.5, 1e-3,
                             ["theta", "omega", "delta"])
 
@@ -76,14 +78,14 @@ def test_plant_check_detects_a_wrong_parameter(paths: dict[str, Path]) -> None:
     good = refm.steering_closed_form(fmu["time"], 0.1, 2.0)
     bad = refm.steering_closed_form(fmu["time"], 0.1, 2.0, {"B": refm.STEERING["B"] * 1.3})
     sig = {"theta": 0.01, "omega": 0.01}
-    assert validate._rel_error(fmu, good, sig)[0] <= validate.PLANT_REL_TOL
-    assert validate._rel_error(fmu, bad, sig)[0] > 1e3 * validate.PLANT_REL_TOL
+    assert common.rel_error(fmu, good, sig)[0] <= plants.PLANT_REL_TOL
+    assert common.rel_error(fmu, bad, sig)[0] > 1e3 * plants.PLANT_REL_TOL
 
-    text, params, x0, schedule, t_end = validate.VEHICLE_CASES["PLANT-VEH-STEP"]
-    fmu_v = validate.run_fmu(paths["Vehicle"], {"vx0": x0["vx"]}, schedule, 2.0, 1e-3,
-                             list(validate.VEHICLE_SIGNALS))
+    text, params, x0, schedule, t_end = plants.VEHICLE_CASES["PLANT-VEH-STEP"]
+    fmu_v = common.run_fmu(paths["Vehicle"], {"vx0": x0["vx"]}, schedule, 2.0, 1e-3,
+                             list(plants.VEHICLE_SIGNALS))
     wrong = refm.vehicle_reference(fmu_v["time"], schedule, x0, {"Cf": 1.3 * 160000.0})
-    assert validate._rel_error(fmu_v, wrong, validate.VEHICLE_SIGNALS)[0] > 1e-3
+    assert common.rel_error(fmu_v, wrong, plants.VEHICLE_SIGNALS)[0] > 1e-3
 
 
 def test_controller_check_detects_a_different_tuning(paths: dict[str, Path], tmp_path: Path,
@@ -97,7 +99,7 @@ def test_controller_check_detects_a_different_tuning(paths: dict[str, Path], tmp
         self.set_parameter("K_max", self.p[list(reference.step.PARAM_NAMES).index("K_max")] * 1.1)
 
     monkeypatch.setattr(reference.ControllerReference, "__init__", detuned)
-    sec = validate.check_controller(paths, tmp_path, t_end=5.0)
+    sec = vcontroller.check_controller(paths, tmp_path, t_end=5.0)
     failed = {r.id for r in sec.rows if r.status == "fail"}
     assert "CTRL-T_loha" in failed and "CTRL-T_assist" in failed
 
@@ -106,17 +108,17 @@ def test_determinism_comparison_sees_one_ulp() -> None:
     a = {"time": np.arange(3.0), "y": np.array([1.0, 2.0, 3.0]), "solve_time": np.ones(3)}
     b = {k: v.copy() for k, v in a.items()}
     b["solve_time"] += 1.0  # computing time: ignored
-    assert validate._identical(a, b) == (0.0, 2)
+    assert determinism._identical(a, b) == (0.0, 2)
     b["y"][1] = np.nextafter(2.0, 3.0)
-    assert validate._identical(a, b)[0] > 0
+    assert determinism._identical(a, b)[0] > 0
     b["y"][1] = np.nan
-    assert validate._identical(a, b)[0] == np.inf
+    assert determinism._identical(a, b)[0] == np.inf
 
 
 def test_missing_parts_are_reported_not_available(tmp_path: Path) -> None:
-    for sec in (validate.check_plants({}, tmp_path), validate.check_controller({}, tmp_path),
-                validate.check_convergence({}, tmp_path),
-                validate.check_determinism({}, None, None)):
+    for sec in (plants.check_plants({}, tmp_path), vcontroller.check_controller({}, tmp_path),
+                vconvergence.check_convergence({}, tmp_path),
+                determinism.check_determinism({}, None, None)):
         assert sec.status == "n/a"
         assert all(r.status == "n/a" and r.reason.startswith("not available:") for r in sec.rows)
 

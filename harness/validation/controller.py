@@ -1,0 +1,114 @@
+"""The SharedController FMU versus its Python reference (``controller.reference``) on the same
+inputs, open loop."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from harness.validation.common import (
+    DirectFmu,
+    NotAvailable,
+    check_row,
+    error_row,
+    na_row,
+    overlay_plot,
+)
+from reports.html import Image, Section
+
+#: controller FMU vs Python reference: the same CasADi expression graphs, once generated C,
+#: once CasADi's virtual machine; only rounding differs (1e-15 relative), amplified at most by
+#: the QP's conditioning. 1e-6 N·m is a millionth of the actuator range; LoHA/LoSA in [0, 1].
+CTRL_ABS_TOL = {"T_assist": 1e-6, "T_mpc": 1e-6, "T_loha": 1e-6, "LoHA": 1e-8, "LoSA": 1e-8,
+                "theta_ref": 1e-8, "mpc_status": 0.0, "mpc_iterations": 0.0}
+
+
+def controller_inputs(t: float, names: Sequence[str]) -> dict[str, float]:
+    """A synthetic input trajectory that visits the arbitration's regions: lateral drift; a
+    driver-torque pulse toward the left lane with a vehicle there (TTC 2.5 s, high risk); then a
+    lane change with the left lane free (low risk: LoSA goes to manual)."""
+    w = 0.8
+    ramp1 = min(max((t - 2.0) / 1.5, 0.0), 1.0) * (t < 3.5)
+    ramp2 = min(max((t - 5.0) / 2.0, 0.0), 1.0)
+    u = {
+        "e_y": 0.4 * math.sin(w * t) + 0.9 * ramp1 + 2.5 * ramp2,
+        "e_psi": 0.03 * math.cos(w * t) + (0.04 if 5.0 <= t < 7.0 else 0.0),
+        "kappa": 0.001,
+        "vx": 22.0,
+        "vy": 0.05 * math.sin(1.3 * t),
+        "r": 0.02 * math.sin(w * t),
+        "theta": 0.06 * math.sin(w * t) + (0.3 if 5.0 <= t < 7.0 else 0.0),
+        "omega": 0.06 * w * math.cos(w * t),
+        "T_driver": 3.0 if (1.5 <= t < 3.5 or 5.0 <= t < 7.5) else 0.0,
+        "ttc_left": 2.5 if 2.0 <= t < 4.5 else 30.0,
+    }
+    return {n: u.get(n, 0.001 if n.startswith("kappa_preview") else 0.0) for n in names}
+
+
+def check_controller(paths: Mapping[str, Path], workdir: Path, t_end: float = 9.0) -> Section:
+    rid_all = "CTRL-REF"
+    text = "SharedController FMU (generated C) vs controller.reference (CasADi, Python)"
+    try:
+        if "SharedController" not in paths:
+            raise NotAvailable("SharedController.fmu not built")
+        try:
+            from controller.reference import ControllerReference
+        except ImportError as exc:
+            raise NotAvailable(f"controller.reference: {exc}") from None
+        ref = ControllerReference()
+        fmu = DirectFmu(paths["SharedController"])
+        names = list(ref.input_names)
+        missing = [n for n in names if n not in fmu.inputs]
+        if missing:
+            raise AssertionError(f"FMU lacks the reference's inputs {missing}")
+        compare = [n for n in CTRL_ABS_TOL if n in fmu.outputs]
+        h = float(fmu.md.defaultExperiment.stepSize) if fmu.md.defaultExperiment and \
+            fmu.md.defaultExperiment.stepSize else 0.01
+        n = int(round(t_end / h))
+        t = np.arange(n + 1) * h
+        got = {c: np.empty(n + 1) for c in compare}
+        want = {c: np.empty(n + 1) for c in compare}
+        try:
+            u0 = controller_inputs(0.0, names)
+            fmu.initialize(u0)
+            y0 = ref.initialize(u0)
+            for c, v in zip(compare, fmu.get(compare), strict=True):
+                got[c][0], want[c][0] = v, y0[c]
+            for k in range(n):
+                u = controller_inputs(t[k], names)
+                fmu.set(u)
+                fmu.fmu.doStep(currentCommunicationPoint=t[k], communicationStepSize=h)
+                y = ref.step(u, h)
+                for c, v in zip(compare, fmu.get(compare), strict=True):
+                    got[c][k + 1], want[c][k + 1] = v, y[c]
+        finally:
+            fmu.close()
+    except NotAvailable as exc:
+        return Section(anchor="controller", title="Controller FMU vs Python reference",
+                       rows=[na_row(rid_all, text, str(exc))])
+    except Exception as exc:
+        return Section(anchor="controller", title="Controller FMU vs Python reference",
+                       rows=[error_row(rid_all, text, exc)])
+    rows = []
+    for c in compare:
+        dev = float(np.max(np.abs(got[c] - want[c])))
+        rows.append(check_row(f"CTRL-{c}", f"{c}: max |FMU − reference| over {n} steps of "
+                         f"{h:g} s", dev, CTRL_ABS_TOL[c],
+                         unit="N·m" if c.startswith("T_") else ""))
+    visited = {"LoSA range": f"{np.min(want['LoSA']):.2f}..{np.max(want['LoSA']):.2f}"
+               if "LoSA" in want else "",
+               "LoHA range": f"{np.min(want['LoHA']):.2f}..{np.max(want['LoHA']):.2f}"
+               if "LoHA" in want else "",
+               "|T_assist| max": f"{np.max(np.abs(want['T_assist'])):.2f} N·m"
+               if "T_assist" in want else ""}
+    plot_sig = [c for c in ("T_assist", "T_mpc", "LoHA", "LoSA") if c in compare]
+    img = Image.from_png(overlay_plot(workdir / "ctrl.png", "controller: FMU vs reference", t,
+                                  got, want, plot_sig), "FMU (blue) over the reference (grey)")
+    return Section(anchor="controller", title="Controller FMU vs Python reference", rows=rows,
+                   images=[img], trace=[("Trajectory visited", list(visited.items()))],
+                   description="Open loop: both driven with the same synthetic inputs "
+                               "(lateral drift, a driver-torque pulse, a TTC dip) so the "
+                               "arbitration visits its regions.")
