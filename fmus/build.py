@@ -1,12 +1,18 @@
-"""``scmil build``: compile the FMI layer + each model into a validated FMI 2.0 co-simulation FMU.
+"""``scmil build``: compile the FMI layer + each model into a validated FMI 2.0 co-simulation FMU
+(and, on request, FMI 3.0 co-simulation and FMI 2.0 / 3.0 Model Exchange variants).
 
 Python API (used by tests and the harness):
 
-- ``build_fmu(spec, out_dir) -> Path``: build one FMU unconditionally.
-- ``build_all(out_dir=None, only=None) -> dict[name, Path]``: build every registered FMU.
-- ``ensure_built(names=None, out_dir=None) -> dict[name, Path]``: build only what is missing or
-  whose inputs (variables, sources, layer, generator) changed since the last build; the inputs'
-  content hash is kept next to the FMU in ``.<Name>.inputs``.
+- ``build_fmu(spec, out_dir, variant=FMI2_CS) -> Path``: build one FMU unconditionally.
+- ``build_all(out_dir=None, only=None, variant=FMI2_CS) -> dict[name, Path]``: build every
+  registered FMU (into ``<out>/<variant.subdir>``).
+- ``ensure_built(names=None, out_dir=None, variant=FMI2_CS) -> dict[name, Path]``: build only what
+  is missing or whose inputs (variables, sources, layer, generator) changed since the last build;
+  the inputs' content hash is kept next to the FMU in ``.<Name>.inputs``.
+
+Variants (:class:`Variant`): ``FMI2_CS`` (the default, ``<out>/<Name>.fmu``, what the loop uses),
+``FMI3_CS`` (``<out>/fmi3/``), ``FMI2_ME`` (``<out>/fmi2me/``) and ``FMI3_ME`` (``<out>/fmi3me/``);
+Model Exchange only for models with continuous states (``derivative`` variables).
 
 The registry: every ``models/<dir>/variables.toml`` (+ ``model.c``), and ``SharedController`` from
 ``controller.codegen.fmu_spec(work_dir)`` when that function exists.
@@ -16,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import fcntl
 import hashlib
 import os
@@ -35,8 +42,10 @@ from harness.errors import cli_message
 PACKAGE_DIR = Path(__file__).resolve().parent
 REPO_ROOT = PACKAGE_DIR.parent
 LAYER_DIR = PACKAGE_DIR / "src"
-LAYER_SOURCES = [LAYER_DIR / "scmil_fmi2.c"]
-LAYER_HEADERS = [LAYER_DIR / "scmil_model.h"]
+LAYER_CORE = LAYER_DIR / "scmil_layer.c"
+LAYER_API = {"2.0": LAYER_DIR / "scmil_fmi2.c", "3.0": LAYER_DIR / "scmil_fmi3.c"}
+LAYER_SOURCES = [LAYER_CORE, LAYER_API["2.0"]]  # the default (FMI 2.0) build
+LAYER_HEADERS = [LAYER_DIR / "scmil_model.h", LAYER_DIR / "scmil_layer.h"]
 MODELS_DIR = REPO_ROOT / "models"
 DEFAULT_OUT = PACKAGE_DIR / "build"
 CONTROLLER = "SharedController"
@@ -48,20 +57,58 @@ class BuildError(RuntimeError):
     """An FMU could not be built; the message names the FMU and the cause."""
 
 
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """Which FMI version and interfaces (``cs`` co-simulation, ``me`` Model Exchange) to build,
+    and the sub-folder of the output folder the FMUs go to."""
+
+    fmi_version: str = "2.0"
+    kinds: tuple[str, ...] = ("cs",)
+    subdir: str = ""
+
+    @property
+    def layer_sources(self) -> list[Path]:
+        return [LAYER_CORE, LAYER_API[self.fmi_version]]
+
+    @property
+    def defines(self) -> list[str]:
+        """Preprocessor symbols of the interfaces (none for the default build: the layer
+        defaults to co-simulation, so its compile command is unchanged)."""
+        if self == FMI2_CS:
+            return []
+        return [f"SCMIL_FMU_{k.upper()}" for k in self.kinds]
+
+    @property
+    def label(self) -> str:
+        return f"FMI {self.fmi_version} " + " + ".join(
+            {"cs": "co-simulation", "me": "Model Exchange"}[k] for k in self.kinds
+        )
+
+
+FMI2_CS = Variant()
+FMI3_CS = Variant("3.0", ("cs",), "fmi3")
+FMI2_ME = Variant("2.0", ("me",), "fmi2me")
+FMI3_ME = Variant("3.0", ("me",), "fmi3me")
+VARIANTS = {"fmi2": FMI2_CS, "fmi3": FMI3_CS, "fmi2me": FMI2_ME, "fmi3me": FMI3_ME}
+
+
 def fmi_headers_dir() -> Path:
-    """The FMI 2.0 headers that ship with the installed FMPy (not vendored here)."""
+    """The FMI 2.0 and 3.0 headers that ship with the installed FMPy (not vendored here)."""
     import fmpy
 
     d = Path(fmpy.__file__).resolve().parent / "c-code"
-    if not (d / "fmi2Functions.h").is_file():
-        raise BuildError(f"FMI 2.0 headers not found in {d} (is FMPy installed completely?)")
+    for h in ("fmi2Functions.h", "fmi3Functions.h"):
+        if not (d / h).is_file():
+            raise BuildError(f"FMI header {h} not found in {d} (is FMPy installed completely?)")
     return d
 
 
-def _platform() -> tuple[str, str]:
+def _platform(fmi_version: str = "2.0") -> tuple[str, str]:
+    """Binary folder name (FMI 2.0 ``linux64``, FMI 3.0 ``x86_64-linux``) and extension."""
     import fmpy
 
-    return fmpy.platform, fmpy.sharedLibraryExtension
+    folder = fmpy.platform if fmi_version == "2.0" else fmpy.platform_tuple
+    return folder, fmpy.sharedLibraryExtension
 
 
 def plant_specs() -> list[FmuSpec]:
@@ -124,33 +171,40 @@ def _headers(spec: FmuSpec) -> list[Path]:
     return [h for d in spec.include_dirs for h in sorted(Path(d).glob("*.h"))]
 
 
-def _inputs(spec: FmuSpec) -> list[Path]:
+def _inputs(spec: FmuSpec, variant: Variant = FMI2_CS) -> list[Path]:
     return [
         Path(spec.variables),
         *map(Path, spec.sources),
         *_headers(spec),
-        *LAYER_SOURCES,
+        *variant.layer_sources,
         *LAYER_HEADERS,
     ]
 
 
-def _guid(spec: FmuSpec) -> str:
+def _variant_tag(variant: Variant) -> bytes:
+    """What a non-default variant adds to GUID and fingerprint (nothing for the default)."""
+    return b"" if variant == FMI2_CS else repr((variant.fmi_version, variant.kinds)).encode()
+
+
+def _guid(spec: FmuSpec, variant: Variant = FMI2_CS) -> str:
     """GUID over everything that shapes modelDescription.xml and the binary's interface: the
     inputs, the generator code (XML and variables.h generation), flags, libraries and the tool
     version written into generationTool. Not the compiler: the same sources give the same GUID
     on every machine."""
-    parts = [p.read_bytes() for p in [*_inputs(spec), *_GENERATORS]]
+    parts = [p.read_bytes() for p in [*_inputs(spec, variant), *_GENERATORS]]
     parts.append(repr((spec.name, spec.cflags, spec.libs, _version())).encode())
+    parts.append(_variant_tag(variant))
     return modeldesc.guid(*parts)
 
 
-def fingerprint(spec: FmuSpec) -> str:
+def fingerprint(spec: FmuSpec, variant: Variant = FMI2_CS) -> str:
     """SHA-256 over everything that determines the FMU: inputs, generator code, flags."""
     h = hashlib.sha256()
-    for p in [*_inputs(spec), *_GENERATORS]:
+    for p in [*_inputs(spec, variant), *_GENERATORS]:
         h.update(str(p.name).encode() + b"\0")
         h.update(p.read_bytes())
     h.update(repr((spec.name, spec.cflags, spec.libs, _compiler())).encode())
+    h.update(_variant_tag(variant))
     return h.hexdigest()
 
 
@@ -178,8 +232,9 @@ def _sha_short(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:12]
 
 
-def build_fmu(spec: FmuSpec, out_dir: Path | str) -> Path:
-    """Generate, compile, package and validate one FMU; return the path of ``<name>.fmu``."""
+def build_fmu(spec: FmuSpec, out_dir: Path | str, variant: Variant = FMI2_CS) -> Path:
+    """Generate, compile, package and validate one FMU of ``variant`` into ``out_dir`` (the
+    variant's sub-folder is the caller's choice); return the path of ``<name>.fmu``."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     try:
@@ -191,36 +246,44 @@ def build_fmu(spec: FmuSpec, out_dir: Path | str) -> Path:
             f"{spec.name}: [model] name in {spec.variables} is {info.name!r}, "
             f"expected {spec.name!r}"
         )
-    for p in _inputs(spec):
+    if "me" in variant.kinds and "me" not in info.kinds:
+        raise BuildError(
+            f"{spec.name}: cannot build {variant.label}: {spec.variables} declares no continuous "
+            "states (local variables with derivative = \"<state>\")"
+        )
+    for p in _inputs(spec, variant):
         if not p.is_file():
             raise BuildError(f"{spec.name}: input file {p} does not exist")
     sources = [Path(s) for s in spec.sources]
     if not sources:
         raise BuildError(f"{spec.name}: no model sources")
-    names = [s.name for s in [*LAYER_SOURCES, *sources]]
+    names = [s.name for s in [*variant.layer_sources, *sources]]
     if len(set(names)) != len(names):
         raise BuildError(f"{spec.name}: source file names must be unique, got {names}")
 
-    guid = _guid(spec)
-    platform, ext = _platform()
+    guid = _guid(spec, variant)
+    platform, ext = _platform(variant.fmi_version)
     with tempfile.TemporaryDirectory(prefix=f".tmp-{spec.name}-", dir=out_dir) as tmp:
         tmpd = Path(tmp)
         gen = tmpd / "gen"
         gen.mkdir()
         (gen / "variables.h").write_text(modeldesc.variables_h(info, guid))
-        xml = modeldesc.model_description_xml(info, guid, names, _version())
+        xml = modeldesc.model_description_xml(
+            info, guid, names, _version(), variant.fmi_version, variant.kinds
+        )
         (gen / "modelDescription.xml").write_text(xml)
 
         lib = tmpd / f"{spec.name}{ext}"
         cmd = [
             *_compiler(),
             *_BASE_CFLAGS,
+            *(f"-D{d}=1" for d in variant.defines),
             *spec.cflags,
             f"-I{gen}",
             f"-I{LAYER_DIR}",
             f"-I{fmi_headers_dir()}",
             *(f"-I{d}" for d in spec.include_dirs),
-            *map(str, LAYER_SOURCES),
+            *map(str, variant.layer_sources),
             *map(str, sources),
             "-o",
             str(lib),
@@ -233,16 +296,18 @@ def build_fmu(spec: FmuSpec, out_dir: Path | str) -> Path:
                 f"$ {shlex.join(cmd)}\n{proc.stderr.strip()}"
             )
         if proc.stderr.strip():
-            print(f"{spec.name}: compiler warnings:\n{proc.stderr.strip()}", file=sys.stderr)
+            print(f"{spec.name} ({variant.label}): compiler warnings:\n{proc.stderr.strip()}", file=sys.stderr)
 
         fmu_tmp = tmpd / f"{spec.name}.fmu"
         members: dict[str, bytes] = {
             "modelDescription.xml": xml.encode(),
             f"binaries/{platform}/{spec.name}{ext}": lib.read_bytes(),
             "sources/variables.h": (gen / "variables.h").read_bytes(),
-            "sources/buildDescription.xml": _build_description(spec.name, names).encode(),
+            "sources/buildDescription.xml": _build_description(
+                spec.name, names, variant.defines
+            ).encode(),
         }
-        for src in [*LAYER_SOURCES, *LAYER_HEADERS, *sources, *_headers(spec)]:
+        for src in [*variant.layer_sources, *LAYER_HEADERS, *sources, *_headers(spec)]:
             members.setdefault(f"sources/{src.name}", src.read_bytes())  # generated ones win
         with zipfile.ZipFile(fmu_tmp, "w", zipfile.ZIP_DEFLATED) as zf:
             for arcname, data in members.items():
@@ -261,19 +326,21 @@ def build_fmu(spec: FmuSpec, out_dir: Path | str) -> Path:
             )
         target = out_dir / f"{spec.name}.fmu"
         os.replace(fmu_tmp, target)  # atomic: a concurrent reader sees the old or the new FMU
-    (out_dir / f".{spec.name}.inputs").write_text(fingerprint(spec) + "\n")
-    print(f"built {spec.name}: {target} (sha256 {_sha_short(target)}, GUID {guid})")
+    (out_dir / f".{spec.name}.inputs").write_text(fingerprint(spec, variant) + "\n")
+    label = "" if variant == FMI2_CS else f" ({variant.label})"
+    print(f"built {spec.name}{label}: {target} (sha256 {_sha_short(target)}, GUID {guid})")
     return target
 
 
-def _build_description(name: str, sources: list[str]) -> str:
+def _build_description(name: str, sources: list[str], defines: Iterable[str] = ()) -> str:
     files = "\n".join(f'      <SourceFile name="{s}"/>' for s in sources)
+    defs = "".join(f'\n      <PreprocessorDefinition name="{d}" value="1"/>' for d in defines)
     return (
         '<?xml version="1.0" encoding="UTF-8"?>\n'
         '<fmiBuildDescription fmiVersion="3.0">\n'
         f'  <BuildConfiguration modelIdentifier="{name}">\n'
         '    <SourceFileSet language="C99">\n'
-        f"{files}\n"
+        f"{files}{defs}\n"
         "    </SourceFileSet>\n"
         '    <Library name="m"/>\n'
         "  </BuildConfiguration>\n"
@@ -302,44 +369,69 @@ def _locked(out_dir: Path) -> Iterator[None]:
             fcntl.flock(f, fcntl.LOCK_UN)
 
 
+def _for_variant(specs: list[FmuSpec], variant: Variant, named: bool) -> list[FmuSpec]:
+    """Model Exchange: only models with continuous states (an error when asked for by name)."""
+    if "me" not in variant.kinds:
+        return specs
+    keep = []
+    for spec in specs:
+        if "me" in modeldesc.load(spec.variables).kinds:
+            keep.append(spec)
+        elif named:
+            raise BuildError(f"{spec.name}: no continuous states, cannot build {variant.label}")
+        else:
+            print(f"skipping {spec.name} for {variant.label}: no continuous states")
+    return keep
+
+
 def build_all(
-    out_dir: Path | str | None = None, only: Iterable[str] | None = None
+    out_dir: Path | str | None = None,
+    only: Iterable[str] | None = None,
+    variant: Variant = FMI2_CS,
 ) -> dict[str, Path]:
-    """Build every registered FMU (or those named in ``only``) unconditionally."""
+    """Build every registered FMU (or those named in ``only``) unconditionally, into
+    ``<out>/<variant.subdir>``."""
     out = Path(out_dir) if out_dir is not None else DEFAULT_OUT
+    dest = out / variant.subdir
     with _locked(out):
-        return {s.name: build_fmu(s, out) for s in registry(out, only)}
+        specs = _for_variant(registry(out, only), variant, only is not None)
+        return {s.name: build_fmu(s, dest, variant) for s in specs}
 
 
 def ensure_built(
-    names: Iterable[str] | None = None, out_dir: Path | str | None = None
+    names: Iterable[str] | None = None,
+    out_dir: Path | str | None = None,
+    variant: Variant = FMI2_CS,
 ) -> dict[str, Path]:
     """Return the FMU paths, rebuilding only those whose inputs changed since their last build."""
     out = Path(out_dir) if out_dir is not None else DEFAULT_OUT
+    dest = out / variant.subdir
     result = {}
     with _locked(out):
         wanted = None if names is None else list(names)
         with_controller = wanted is None or CONTROLLER in wanted
         # the controller's C is generated by CasADi (~0.5 s): when nothing it is generated from
         # changed since its last build, the FMU is fresh without running the generator
-        src_stamp = out / f".{CONTROLLER}.sources"
-        controller_fmu = out / f"{CONTROLLER}.fmu"
-        src_hash = controller_sources_fingerprint() if with_controller else ""
+        src_stamp = dest / f".{CONTROLLER}.sources"
+        controller_fmu = dest / f"{CONTROLLER}.fmu"
+        src_hash = controller_sources_fingerprint(variant) if with_controller else ""
         fresh_controller = (
             with_controller and controller_fmu.is_file() and src_stamp.is_file()
-            and (out / f".{CONTROLLER}.inputs").is_file()
+            and (dest / f".{CONTROLLER}.inputs").is_file()
             and src_stamp.read_text().strip() == src_hash
         )
         if fresh_controller:
             wanted = [s.name for s in plant_specs()] if wanted is None else [
                 n for n in wanted if n != CONTROLLER]
-        for spec in registry(out, wanted):
-            fmu = out / f"{spec.name}.fmu"
-            stamp = out / f".{spec.name}.inputs"
+        for spec in _for_variant(registry(out, wanted), variant, names is not None):
+            fmu = dest / f"{spec.name}.fmu"
+            stamp = dest / f".{spec.name}.inputs"
             fresh = (
-                fmu.is_file() and stamp.is_file() and stamp.read_text().strip() == fingerprint(spec)
+                fmu.is_file()
+                and stamp.is_file()
+                and stamp.read_text().strip() == fingerprint(spec, variant)
             )
-            result[spec.name] = fmu if fresh else build_fmu(spec, out)
+            result[spec.name] = fmu if fresh else build_fmu(spec, dest, variant)
             if spec.name == CONTROLLER:
                 src_stamp.write_text(src_hash + "\n")
         if fresh_controller:
@@ -347,7 +439,7 @@ def ensure_built(
     return result
 
 
-def controller_sources_fingerprint() -> str:
+def controller_sources_fingerprint(variant: Variant = FMI2_CS) -> str:
     """SHA-256 over what the controller's generated C is made from: the ``controller`` package's
     files (code, parameters, rules, the C wrapper), the CasADi version, this generator's code and
     the FMI layer. Computed without importing CasADi or running the generator."""
@@ -361,9 +453,10 @@ def controller_sources_fingerprint() -> str:
     h = hashlib.sha256()
     files = sorted(p for p in root.rglob("*") if p.is_file()
                    and p.suffix in (".py", ".toml", ".c", ".h") and "__pycache__" not in p.parts)
-    for p in [*files, *_GENERATORS, *LAYER_SOURCES, *LAYER_HEADERS]:
+    for p in [*files, *_GENERATORS, *variant.layer_sources, *LAYER_HEADERS]:
         h.update(str(p.relative_to(p.parents[1])).encode() + b"\0")
         h.update(p.read_bytes())
+    h.update(_variant_tag(variant))
     try:
         h.update(importlib.metadata.version("casadi").encode())
     except importlib.metadata.PackageNotFoundError:
@@ -388,12 +481,25 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="skip FMUs whose inputs did not change since the last build",
     )
+    parser.add_argument(
+        "--fmi",
+        choices=("2", "3"),
+        default="2",
+        help="FMI version (default 2: <out>/<Name>.fmu, what the loop uses; 3: <out>/fmi3/)",
+    )
+    parser.add_argument(
+        "--me",
+        action="store_true",
+        help="Model Exchange instead of co-simulation, for models with continuous states "
+        "(<out>/fmi2me/ or <out>/fmi3me/)",
+    )
     args = parser.parse_args(argv)
+    variant = VARIANTS[f"fmi{args.fmi}{'me' if args.me else ''}"]
     try:
         if args.if_changed:
-            built = ensure_built(args.only, args.out)
+            built = ensure_built(args.only, args.out, variant)
         else:
-            built = build_all(args.out, args.only)
+            built = build_all(args.out, args.only, variant)
     except (BuildError, modeldesc.ModelDescriptionError) as e:
         print(cli_message(e), file=sys.stderr)
         return 1

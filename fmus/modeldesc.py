@@ -2,7 +2,9 @@
 
 The TOML file is the single declaration of a model's variables (format in docs/architecture.md).
 Value references are the variables' indices in the file, so the C table, the XML and the FMU agree
-by construction.
+by construction. The XML is generated for FMI 2.0 or 3.0 and for co-simulation and/or Model
+Exchange (:func:`model_description_xml`); Model Exchange needs continuous states, declared as
+local variables with ``derivative = "<state>"``.
 """
 
 from __future__ import annotations
@@ -28,7 +30,12 @@ _C_CAUSALITY = {
     "constant": "SCMIL_LOCAL",  # read-only, fixed when the FMU was built
 }
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
-_MODEL_KEYS = {"name", "description", "internal_step", "default_step"}
+_MODEL_KEYS = {"name", "description", "internal_step", "default_step", "time_events"}
+#: interfaces an FMU can provide
+KINDS = ("cs", "me")
+FMI_VERSIONS = ("2.0", "3.0")
+#: FMI 3.0 needs one independent variable; it gets the value reference after the model's
+TIME_VARIABLE = "time"
 #: the variable holding the step a model integrates with; [model] internal_step must equal its start
 INTERNAL_STEP_VARIABLE = "h_int"
 _VAR_KEYS = {
@@ -41,6 +48,8 @@ _VAR_KEYS = {
     "unit",
     "description",
     "depends_on",
+    "derivative",
+    "event_indicator",
 }
 
 # Log categories declared in modelDescription.xml; scmil_fmi2.c uses the same names.
@@ -91,6 +100,8 @@ class Variable:
     unit: str = ""
     description: str = ""
     depends_on: tuple[str, ...] = ()
+    derivative: str = ""  # name of the state this local variable is the time derivative of
+    event_indicator: bool = False  # a Model Exchange event indicator (local, Real)
 
 
 @dataclass
@@ -101,12 +112,37 @@ class ModelInfo:
     internal_step: float | None  # equals the h_int variable's start if the model has one
     variables: list[Variable] = field(default_factory=list)
     source: Path | None = None
+    time_events: bool = False  # the model schedules time events (Model Exchange)
 
     def index(self, name: str) -> int:
         for i, v in enumerate(self.variables):
             if v.name == name:
                 return i
         raise KeyError(name)
+
+    @property
+    def derivatives(self) -> list[int]:
+        """Value references of the derivatives, in state order (the order in the file)."""
+        return [i for i, v in enumerate(self.variables) if v.derivative]
+
+    @property
+    def states(self) -> list[int]:
+        """Value references of the continuous states, in state order."""
+        return [self.index(self.variables[i].derivative) for i in self.derivatives]
+
+    @property
+    def event_indicators(self) -> list[int]:
+        return [i for i, v in enumerate(self.variables) if v.event_indicator]
+
+    @property
+    def has_events(self) -> bool:
+        return self.time_events or bool(self.event_indicators)
+
+    @property
+    def kinds(self) -> tuple[str, ...]:
+        """The interfaces the model can be built with: co-simulation always, Model Exchange
+        when it has continuous states."""
+        return ("cs", "me") if self.derivatives else ("cs",)
 
 
 def unit_exponents(unit: str, where: str = "") -> tuple[tuple[int, ...], float]:
@@ -171,6 +207,9 @@ def load(path: Path | str) -> ModelInfo:
     for key, val in (("default_step", default_step), ("internal_step", internal_step)):
         if val is not None and not (val > 0 and math.isfinite(val)):
             raise ModelDescriptionError(f"{where}key '{key}' must be > 0, got {val}")
+    time_events = model.get("time_events", False)
+    if not isinstance(time_events, bool):
+        raise ModelDescriptionError(f"{where}key 'time_events' must be true or false")
 
     raw_vars = data.get("variable")
     if not isinstance(raw_vars, list) or not raw_vars:
@@ -181,6 +220,7 @@ def load(path: Path | str) -> ModelInfo:
         default_step=default_step,
         internal_step=internal_step,
         source=path,
+        time_events=time_events,
     )
     seen: set[str] = set()
     for i, rv in enumerate(raw_vars):
@@ -190,6 +230,10 @@ def load(path: Path | str) -> ModelInfo:
             raise ModelDescriptionError(f"{where}key 'name' must be a C identifier")
         if vname in seen:
             raise ModelDescriptionError(f"{where}key 'name': duplicate variable name")
+        if vname == TIME_VARIABLE:
+            raise ModelDescriptionError(
+                f"{where}key 'name': {TIME_VARIABLE!r} is reserved (FMI 3.0 independent variable)"
+            )
         seen.add(vname)
         bad = set(rv) - _VAR_KEYS
         if bad:
@@ -231,6 +275,15 @@ def load(path: Path | str) -> ModelInfo:
             raise ModelDescriptionError(f"{where}key 'depends_on' is only allowed on outputs")
         if not isinstance(deps, list) or not all(isinstance(d, str) for d in deps):
             raise ModelDescriptionError(f"{where}key 'depends_on' must be a list of input names")
+        derivative = rv.get("derivative", "")
+        event_indicator = rv.get("event_indicator", False)
+        if not isinstance(derivative, str) or not isinstance(event_indicator, bool):
+            raise ModelDescriptionError(
+                f"{where}key 'derivative' must be a state's name, 'event_indicator' true or false"
+            )
+        if (derivative or event_indicator) and (causality != "local" or vtype != "Real"):
+            key = "derivative" if derivative else "event_indicator"
+            raise ModelDescriptionError(f"{where}key '{key}' is only allowed on Real locals")
         info.variables.append(
             Variable(
                 name=vname,
@@ -242,6 +295,8 @@ def load(path: Path | str) -> ModelInfo:
                 unit=unit,
                 description=str(rv.get("description", "")),
                 depends_on=tuple(deps),
+                derivative=derivative,
+                event_indicator=event_indicator,
             )
         )
     h_int = next((v for v in info.variables if v.name == INTERNAL_STEP_VARIABLE), None)
@@ -250,6 +305,22 @@ def load(path: Path | str) -> ModelInfo:
             f"{path}: [model] key 'internal_step' ({internal_step}) differs from the start of "
             f"'{INTERNAL_STEP_VARIABLE}' ({h_int.start}), the step the model integrates with"
         )
+    by_name = {v.name: v for v in info.variables}
+    states_seen: set[str] = set()
+    for i, v in enumerate(info.variables):
+        if not v.derivative:
+            continue
+        where = f"{path}: variable #{i + 1} ({v.name!r}) key 'derivative': "
+        st = by_name.get(v.derivative)
+        if st is None or st.type != "Real" or st.causality not in ("output", "local"):
+            raise ModelDescriptionError(f"{where}{v.derivative!r} is not a Real output or local")
+        if st.derivative or st.event_indicator:
+            raise ModelDescriptionError(f"{where}{v.derivative!r} is itself a derivative/indicator")
+        if v.derivative in states_seen:
+            raise ModelDescriptionError(f"{where}state {v.derivative!r} has two derivatives")
+        states_seen.add(v.derivative)
+    if info.has_events and not info.derivatives:
+        raise ModelDescriptionError(f"{path}: events need continuous states (Model Exchange)")
     inputs = {v.name for v in info.variables if v.causality == "input"}
     for i, v in enumerate(info.variables):
         for d in v.depends_on:
@@ -315,7 +386,22 @@ def variables_h(info: ModelInfo, guid_str: str) -> str:
             f"    {{{_c_string(v.name)}, {ctype}, {_C_CAUSALITY[v.causality]}, "
             f"{_c_double(v.start)}, {_c_double(v.min)}, {_c_double(v.max)}}},"
         )
-    lines += ["};", "", "#endif /* SCMIL_VARIABLES_H */", ""]
+    lines += ["};", ""]
+    # Model Exchange: the state vector (order of the derivatives) and the event indicators
+    lines += [
+        f"#define SCMIL_N_STATES {len(info.derivatives)}",
+        f"#define SCMIL_N_EVENT_INDICATORS {len(info.event_indicators)}",
+        f"#define SCMIL_HAS_EVENTS {int(info.has_events)}",
+    ]
+    for name, vrs in (
+        ("SCMIL_STATE_VR", info.states),
+        ("SCMIL_DERIVATIVE_VR", info.derivatives),
+        ("SCMIL_EVENT_INDICATOR_VR", info.event_indicators),
+    ):
+        if vrs:
+            items = ", ".join(map(str, vrs))
+            lines.append(f"static const unsigned {name}[{len(vrs)}] SCMIL_UNUSED = {{{items}}};")
+    lines += ["", "#endif /* SCMIL_VARIABLES_H */", ""]
     return "\n".join(lines)
 
 
@@ -325,12 +411,100 @@ def _fmt(x: float, vtype: str) -> str:
     return repr(float(x))
 
 
-def model_description_xml(
-    info: ModelInfo, guid_str: str, source_files: list[str], version: str = ""
-) -> str:
-    """FMI 2.0 co-simulation modelDescription.xml for the model."""
+def _unit_definitions(info: ModelInfo, exposed: list[int]) -> list[str]:
+    units = sorted({info.variables[i].unit for i in exposed if info.variables[i].unit})
+    if not units:
+        return []
+    out = ["  <UnitDefinitions>"]
+    for u in units:
+        exps, factor = unit_exponents(u)
+        attrs = " ".join(f'{b}="{e}"' for b, e in zip(_BASE, exps, strict=True) if e)
+        if factor != 1.0:
+            attrs += f' factor="{factor!r}"'
+        out.append(f"    <Unit name={quoteattr(u)}><BaseUnit {attrs}/></Unit>")
+    out.append("  </UnitDefinitions>")
+    return out
+
+
+def _categories_and_experiment(info: ModelInfo) -> list[str]:
     q = quoteattr
-    units = sorted({v.unit for v in info.variables if v.unit})
+    out = ["  <LogCategories>"]
+    out += [f"    <Category name={q(n)} description={q(d)}/>" for n, d in LOG_CATEGORIES]
+    out.append("  </LogCategories>")
+    out.append(f'  <DefaultExperiment startTime="0" stepSize="{info.default_step!r}"/>')
+    return out
+
+
+def _fmi_attributes(v: Variable) -> tuple[str, str, str | None]:
+    """(causality, variability, initial) of a variable in FMI 2.0 and 3.0 terms."""
+    discrete = v.type == "Integer"
+    if v.causality in ("parameter", "tunable"):
+        return "parameter", ("fixed" if v.causality == "parameter" else "tunable"), "exact"
+    if v.causality == "input":
+        return "input", ("discrete" if discrete else "continuous"), None
+    if v.causality == "constant":  # FMI 2.0: a constant local needs initial="exact"
+        return "local", "constant", "exact"
+    return v.causality, ("discrete" if discrete else "continuous"), "calculated"
+
+
+def _exposed(info: ModelInfo, kinds: tuple[str, ...]) -> list[int]:
+    """Value references of the variables the modelDescription lists: derivatives and event
+    indicators only in a Model Exchange description (a co-simulation model never computes
+    them)."""
+    me = "me" in kinds
+    return [
+        i for i, v in enumerate(info.variables) if me or not (v.derivative or v.event_indicator)
+    ]
+
+
+def _output_knowns(info: ModelInfo, i: int, me: bool) -> list[int]:
+    """What output ``i`` depends on at the same instant: its feedthrough inputs and, in Model
+    Exchange, the continuous states (other than itself)."""
+    v = info.variables[i]
+    deps = [info.index(d) for d in v.depends_on]
+    if me:
+        deps += [s for s in info.states if s != i]
+    return sorted(deps)
+
+
+def _initial_unknowns(info: ModelInfo, me: bool) -> list[int]:
+    unknown = {i for i, v in enumerate(info.variables) if v.causality == "output"}
+    if me:
+        unknown |= set(info.derivatives) | set(info.states)
+    return sorted(unknown)
+
+
+def model_description_xml(
+    info: ModelInfo,
+    guid_str: str,
+    source_files: list[str],
+    version: str = "",
+    fmi_version: str = "2.0",
+    kinds: tuple[str, ...] = ("cs",),
+) -> str:
+    """modelDescription.xml of the model for FMI ``fmi_version`` (2.0 / 3.0) with the
+    interfaces ``kinds`` (``cs`` co-simulation, ``me`` Model Exchange)."""
+    if fmi_version not in FMI_VERSIONS:
+        raise ValueError(f"fmi_version must be one of {FMI_VERSIONS}, got {fmi_version!r}")
+    if not kinds or set(kinds) - set(KINDS):
+        raise ValueError(f"kinds must be a non-empty subset of {KINDS}, got {kinds!r}")
+    if "me" in kinds and not info.derivatives:
+        raise ModelDescriptionError(
+            f"{info.source}: Model Exchange needs continuous states: declare local variables "
+            "with derivative = \"<state>\""
+        )
+    tool = "scmil " + version if version else "scmil"
+    fn = _xml_fmi2 if fmi_version == "2.0" else _xml_fmi3
+    return fn(info, guid_str, source_files, tool, tuple(k for k in KINDS if k in kinds))
+
+
+def _xml_fmi2(
+    info: ModelInfo, guid_str: str, source_files: list[str], tool: str, kinds: tuple[str, ...]
+) -> str:
+    q = quoteattr
+    me = "me" in kinds
+    exposed = _exposed(info, kinds)
+    index = {vr: k + 1 for k, vr in enumerate(exposed)}  # FMI 2.0 refers to 1-based positions
     out = [
         '<?xml version="1.0" encoding="UTF-8"?>',
         "<fmiModelDescription",
@@ -338,50 +512,44 @@ def model_description_xml(
         f"  modelName={q(info.name)}",
         f"  guid={q(guid_str)}",
         f"  description={q(info.description)}",
-        f"  generationTool={q('scmil ' + version if version else 'scmil')}",
+        f"  generationTool={q(tool)}",
         '  variableNamingConvention="flat"',
-        '  numberOfEventIndicators="0">',
-        "  <CoSimulation",
+        f'  numberOfEventIndicators="{len(info.event_indicators) if me else 0}">',
+    ]
+    common = [
         f"    modelIdentifier={q(info.name)}",
         '    needsExecutionTool="false"',
-        '    canHandleVariableCommunicationStepSize="true"',
-        '    canInterpolateInputs="false"',
-        '    maxOutputDerivativeOrder="0"',
-        '    canRunAsynchronuously="false"',
+    ]
+    tail = [
         '    canBeInstantiatedOnlyOncePerProcess="false"',
         '    canNotUseMemoryManagementFunctions="true"',
         '    canGetAndSetFMUstate="false"',
         '    canSerializeFMUstate="false"',
         '    providesDirectionalDerivative="false">',
         "    <SourceFiles>",
+        *(f"      <File name={q(f)}/>" for f in source_files),
+        "    </SourceFiles>",
     ]
-    out += [f"      <File name={q(f)}/>" for f in source_files]
-    out += ["    </SourceFiles>", "  </CoSimulation>"]
-    if units:
-        out.append("  <UnitDefinitions>")
-        for u in units:
-            exps, factor = unit_exponents(u)
-            attrs = " ".join(f'{b}="{e}"' for b, e in zip(_BASE, exps, strict=True) if e)
-            if factor != 1.0:
-                attrs += f' factor="{factor!r}"'
-            out.append(f"    <Unit name={q(u)}><BaseUnit {attrs}/></Unit>")
-        out.append("  </UnitDefinitions>")
-    out.append("  <LogCategories>")
-    out += [f"    <Category name={q(n)} description={q(d)}/>" for n, d in LOG_CATEGORIES]
-    out.append("  </LogCategories>")
-    out.append(f'  <DefaultExperiment startTime="0" stepSize="{info.default_step!r}"/>')
+    if me:
+        out += ["  <ModelExchange", *common, '    completedIntegratorStepNotNeeded="true"', *tail]
+        out.append("  </ModelExchange>")
+    if "cs" in kinds:
+        out += [
+            "  <CoSimulation",
+            *common,
+            '    canHandleVariableCommunicationStepSize="true"',
+            '    canInterpolateInputs="false"',
+            '    maxOutputDerivativeOrder="0"',
+            '    canRunAsynchronuously="false"',
+            *tail,
+            "  </CoSimulation>",
+        ]
+    out += _unit_definitions(info, exposed)
+    out += _categories_and_experiment(info)
     out.append("  <ModelVariables>")
-    for i, v in enumerate(info.variables):
-        discrete = v.type == "Integer"
-        if v.causality in ("parameter", "tunable"):
-            var = "fixed" if v.causality == "parameter" else "tunable"
-            caus, init = "parameter", "exact"
-        elif v.causality == "input":
-            caus, var, init = "input", ("discrete" if discrete else "continuous"), None
-        elif v.causality == "constant":  # FMI 2.0: a constant local needs initial="exact"
-            caus, var, init = "local", "constant", "exact"
-        else:
-            caus, var, init = v.causality, ("discrete" if discrete else "continuous"), "calculated"
+    for i in exposed:
+        v = info.variables[i]
+        caus, var, init = _fmi_attributes(v)
         attrs = f'name={q(v.name)} valueReference="{i}" causality="{caus}" variability="{var}"'
         if init:
             attrs += f' initial="{init}"'
@@ -396,24 +564,117 @@ def model_description_xml(
             tattrs.append(f'max="{_fmt(v.max, v.type)}"')
         if init != "calculated":
             tattrs.append(f'start="{_fmt(v.start, v.type)}"')
-        out.append(f"    <!-- {i + 1} -->")
+        if v.derivative:
+            tattrs.append(f'derivative="{index[info.index(v.derivative)]}"')
+        out.append(f"    <!-- {index[i]} -->")
         out.append(f"    <ScalarVariable {attrs}>")
         out.append(f"      <{v.type} {' '.join(tattrs)}/>")
         out.append("    </ScalarVariable>")
     out.append("  </ModelVariables>")
     out.append("  <ModelStructure>")
-    outputs = [(i, v) for i, v in enumerate(info.variables) if v.causality == "output"]
+    outputs = [i for i, v in enumerate(info.variables) if v.causality == "output"]
     if outputs:
         out.append("    <Outputs>")
-        for i, v in outputs:
-            deps = " ".join(str(info.index(d) + 1) for d in v.depends_on)
-            kinds = " ".join("dependent" for _ in v.depends_on)
-            extra = f' dependenciesKind="{kinds}"' if v.depends_on else ""
-            out.append(f'      <Unknown index="{i + 1}" dependencies="{deps}"{extra}/>')
+        for i in outputs:
+            knowns = _output_knowns(info, i, me)
+            deps = " ".join(str(index[d]) for d in knowns)
+            kinds_attr = " ".join("dependent" for _ in knowns)
+            extra = f' dependenciesKind="{kinds_attr}"' if knowns else ""
+            out.append(f'      <Unknown index="{index[i]}" dependencies="{deps}"{extra}/>')
         out.append("    </Outputs>")
+    if me:
+        out.append("    <Derivatives>")
+        out += [f'      <Unknown index="{index[i]}"/>' for i in info.derivatives]
+        out.append("    </Derivatives>")
+    initial = _initial_unknowns(info, me)
+    if initial:
         out.append("    <InitialUnknowns>")
-        out += [f'      <Unknown index="{i + 1}"/>' for i, _ in outputs]
+        out += [f'      <Unknown index="{index[i]}"/>' for i in initial]
         out.append("    </InitialUnknowns>")
+    out.append("  </ModelStructure>")
+    out.append("</fmiModelDescription>")
+    return "\n".join(out) + "\n"
+
+
+def _xml_fmi3(
+    info: ModelInfo, guid_str: str, source_files: list[str], tool: str, kinds: tuple[str, ...]
+) -> str:
+    del source_files  # FMI 3.0 lists sources in sources/buildDescription.xml
+    q = quoteattr
+    me = "me" in kinds
+    caps = (
+        '    canGetAndSetFMUState="false"\n    canSerializeFMUState="false"\n'
+        '    providesDirectionalDerivatives="false"\n    providesAdjointDerivatives="false"'
+    )
+    out = [
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        "<fmiModelDescription",
+        '  fmiVersion="3.0"',
+        f"  modelName={q(info.name)}",
+        f"  instantiationToken={q(guid_str)}",
+        f"  description={q(info.description)}",
+        f"  generationTool={q(tool)}",
+        '  variableNamingConvention="flat">',
+    ]
+    if me:
+        out += [
+            f"  <ModelExchange\n    modelIdentifier={q(info.name)}",
+            '    needsExecutionTool="false"\n    canBeInstantiatedOnlyOncePerProcess="false"',
+            f'    needsCompletedIntegratorStep="false"\n{caps}/>',
+        ]
+    if "cs" in kinds:
+        out += [
+            f"  <CoSimulation\n    modelIdentifier={q(info.name)}",
+            '    needsExecutionTool="false"\n    canBeInstantiatedOnlyOncePerProcess="false"',
+            '    canHandleVariableCommunicationStepSize="true"\n    maxOutputDerivativeOrder="0"',
+            '    hasEventMode="false"\n    providesIntermediateUpdate="false"',
+            '    canReturnEarlyAfterIntermediateUpdate="false"',
+            f"{caps}/>",
+        ]
+    out += _unit_definitions(info, _exposed(info, kinds))
+    out += _categories_and_experiment(info)
+    out.append("  <ModelVariables>")
+    time_vr = len(info.variables)
+    out.append(
+        f'    <Float64 name="{TIME_VARIABLE}" valueReference="{time_vr}" causality="independent"'
+        ' variability="continuous" description="simulation time"/>'
+    )
+    for i in _exposed(info, kinds):
+        v = info.variables[i]
+        caus, var, init = _fmi_attributes(v)
+        tag = "Float64" if v.type == "Real" else "Int32"
+        attrs = [f"name={q(v.name)}", f'valueReference="{i}"']
+        if v.description:
+            attrs.append(f"description={q(v.description)}")
+        attrs += [f'causality="{caus}"', f'variability="{var}"']
+        if init:
+            attrs.append(f'initial="{init}"')
+        if init != "calculated":
+            attrs.append(f'start="{_fmt(v.start, v.type)}"')
+        if v.unit and v.type == "Real":
+            attrs.append(f"unit={q(v.unit)}")
+        if math.isfinite(v.min):
+            attrs.append(f'min="{_fmt(v.min, v.type)}"')
+        if math.isfinite(v.max):
+            attrs.append(f'max="{_fmt(v.max, v.type)}"')
+        if v.derivative:
+            attrs.append(f'derivative="{info.index(v.derivative)}"')
+        out.append(f"    <{tag} {' '.join(attrs)}/>")
+    out.append("  </ModelVariables>")
+    out.append("  <ModelStructure>")
+    for i, v in enumerate(info.variables):
+        if v.causality != "output":
+            continue
+        knowns = _output_knowns(info, i, me)
+        deps = " ".join(map(str, knowns))
+        kinds_attr = " ".join("dependent" for _ in knowns)
+        extra = f' dependenciesKind="{kinds_attr}"' if knowns else ""
+        out.append(f'    <Output valueReference="{i}" dependencies="{deps}"{extra}/>')
+    if me:
+        out += [f'    <ContinuousStateDerivative valueReference="{i}"/>' for i in info.derivatives]
+    out += [f'    <InitialUnknown valueReference="{i}"/>' for i in _initial_unknowns(info, me)]
+    if me:
+        out += [f'    <EventIndicator valueReference="{i}"/>' for i in info.event_indicators]
     out.append("  </ModelStructure>")
     out.append("</fmiModelDescription>")
     return "\n".join(out) + "\n"

@@ -146,3 +146,26 @@ int scmil_model_do_step(ScmilContext *ctx, double t, double h) {
     write_outputs(ctx, s);
     return 0;
 }
+
+/* ---- Model Exchange: the importer integrates the same right-hand side ---- */
+
+int scmil_model_get_states(ScmilContext *ctx, double *x) {
+    const VehicleState *st = (const VehicleState *)ctx->state;
+    for (int j = 0; j < NS; j++) x[j] = st->s[j];
+    return 0;
+}
+
+int scmil_model_set_states(ScmilContext *ctx, const double *x) {
+    VehicleState *st = (VehicleState *)ctx->state;
+    for (int j = 0; j < NS; j++) st->s[j] = x[j];
+    return 0;
+}
+
+int scmil_model_derivatives(ScmilContext *ctx, double t, double *dx) {
+    (void)t;
+    const double *v = ctx->v;
+    Eval e;
+    rhs(v, ((const VehicleState *)ctx->state)->s, v[VR_delta], v[VR_Fx], &e);
+    for (int j = 0; j < NS; j++) dx[j] = e.ds[j];
+    return 0;
+}
