@@ -76,12 +76,16 @@ def test_hostile_archives_are_refused_before_extraction(tmp_path):
     assert "unsafe archive entry 'resources/passwd': symbolic link" in _refused(p)
     p = _zip(tmp_path / "bad.fmu", {"modelDescription.xml": "<fmiModelDescription"})
     assert "not well-formed XML" in _refused(p)
-    md3 = MD.format(version="3.0", interface='<CoSimulation modelIdentifier="M"/>')
-    p = _zip(tmp_path / "v3.fmu", {"modelDescription.xml": md3})
-    assert "fmiVersion '3.0' is not supported" in _refused(p)
+    md1 = MD.format(version="1.0", interface='<CoSimulation modelIdentifier="M"/>')
+    p = _zip(tmp_path / "v1.fmu", {"modelDescription.xml": md1})
+    assert "fmiVersion '1.0' is not supported (this harness drives FMI 2.0 and 3.0" in _refused(p)
     me = MD.format(version="2.0", interface='<ModelExchange modelIdentifier="M"/>')
     p = _zip(tmp_path / "me.fmu", {"modelDescription.xml": me})
     assert "no CoSimulation interface (the FMU provides ModelExchange)" in _refused(p)
+    none = MD.format(version="2.0", interface="")
+    p = _zip(tmp_path / "none.fmu", {"modelDescription.xml": none})
+    with pytest.raises(FmuArchiveError, match="neither a CoSimulation nor a ModelExchange"):
+        check_archive(p)
 
 
 def test_missing_binary_names_the_platform(tmp_path, fmu_paths):

@@ -66,21 +66,24 @@ def disabled_by_env() -> bool:
     return os.environ.get(ENV_OFF, "").strip() not in ("", "0")
 
 
-def _build() -> Path:
+def build_helper(source: Path, stem: str) -> Path:
+    """Compile a C helper library (``source``, no dependencies but libm) once into
+    ``fmus/build/fast_path/<stem>-<hash of source and compiler>.so`` and return its path.
+    Also used by the Model Exchange unit (:mod:`harness.fmi.me_unit`)."""
     from fmus.build import DEFAULT_OUT, _compiler
 
     cc = _compiler()
-    src = SOURCE.read_bytes()
+    src = source.read_bytes()
     tag = hashlib.sha256(src + repr((cc, CFLAGS)).encode()).hexdigest()[:16]
     out_dir = DEFAULT_OUT / "fast_path"
-    lib = out_dir / f"fmu_steps-{tag}.so"
+    lib = out_dir / f"{stem}-{tag}.so"
     if lib.is_file():
         return lib
     out_dir.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".fmu_steps-", suffix=".so", dir=out_dir)
+    fd, tmp = tempfile.mkstemp(prefix=f".{stem}-", suffix=".so", dir=out_dir)
     os.close(fd)
     try:
-        cmd = [*cc, *CFLAGS, str(SOURCE), "-o", tmp, "-lm"]
+        cmd = [*cc, *CFLAGS, str(source), "-o", tmp, "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
         if proc.returncode != 0:
             raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr.strip()}")
@@ -88,10 +91,14 @@ def _build() -> Path:
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
-    for old in out_dir.glob("fmu_steps-*.so"):  # builds of older sources
+    for old in out_dir.glob(f"{stem}-*.so"):  # builds of older sources
         if old != lib:
             old.unlink(missing_ok=True)
     return lib
+
+
+def _build() -> Path:
+    return build_helper(SOURCE, "fmu_steps")
 
 
 def kernel() -> Any:

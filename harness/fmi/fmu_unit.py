@@ -1,9 +1,15 @@
 """FMI 2.0 co-simulation FMUs as harness units, driven through FMPy's low-level FMU2Slave.
 
+:class:`FmuUnit` is also the base of the FMI 3.0 co-simulation unit
+(:mod:`harness.fmi.fmu3_unit`) and of the Model Exchange unit (:mod:`harness.fmi.me_unit`):
+archive check, port map binding, parameters, feedthrough, batched I/O and errors are shared;
+the subclasses replace how the FMU is opened (``_open``) and stepped. Pick the right one with
+:func:`harness.fmi.factory.open_fmu`.
+
 The archive is checked *before* anything is extracted or loaded (:func:`check_archive`): a zip
 file, no absolute / ``..`` / symlink entries, a ``modelDescription.xml`` with ``fmiVersion`` 2.0
-and a CoSimulation interface, and a binary for this platform. Problems raise
-:class:`FmuArchiveError` naming the file and what is wrong.
+or 3.0 and the requested interface (CoSimulation / ModelExchange), and a binary for this
+platform. Problems raise :class:`FmuArchiveError` naming the file and what is wrong.
 
 At construction the port map is bound (see :mod:`harness.fmi.portmap`) and every value reference is
 resolved once. Per step the unit makes one batched ``fmi2SetReal`` / ``fmi2GetReal`` (plus
@@ -112,10 +118,23 @@ class ArchiveInfo:
     path: Path
     model_description: Any  # fmpy.model_description.ModelDescription
     binary: str  # archive member of this platform's shared library
+    fmi_version: str = "2.0"  # "2.0" or "3.0"
+    interface: str = "cs"  # the interface checked: "cs" (CoSimulation) or "me" (ModelExchange)
+
+    @property
+    def model_identifier(self) -> str:
+        md = self.model_description
+        return (md.coSimulation if self.interface == "cs" else md.modelExchange).modelIdentifier
 
 
-def check_archive(path: str | Path) -> ArchiveInfo:
-    """Check an FMU file without extracting or loading it; raise :class:`FmuArchiveError`."""
+_INTERFACE_TAGS = {"cs": "CoSimulation", "me": "ModelExchange"}
+
+
+def check_archive(path: str | Path, interface: str | None = None) -> ArchiveInfo:
+    """Check an FMU file without extracting or loading it; raise :class:`FmuArchiveError`.
+
+    ``interface``: ``"cs"`` or ``"me"`` to require that interface, ``None`` for the FMU's own
+    choice (CoSimulation when it has both)."""
     path = Path(path)
 
     def fail(what: str) -> FmuArchiveError:
@@ -157,17 +176,29 @@ def check_archive(path: str | Path) -> ArchiveInfo:
     if root.tag != "fmiModelDescription":
         raise fail(f"modelDescription.xml root element is {root.tag!r}, not fmiModelDescription")
     version = root.get("fmiVersion")
-    if version != "2.0":
-        raise fail(f"fmiVersion {version!r} is not supported (this harness drives FMI 2.0 FMUs)")
-    if root.find("CoSimulation") is None:
-        kinds = [e.tag for e in root if e.tag in ("ModelExchange", "CoSimulation")]
-        raise fail(f"no CoSimulation interface (the FMU provides {', '.join(kinds) or 'none'})")
+    if version != "2.0" and not re.fullmatch(r"3\.0(\.\d+)?", version or ""):
+        raise fail(
+            f"fmiVersion {version!r} is not supported (this harness drives FMI 2.0 and 3.0 FMUs)"
+        )
+    fmi_version = "2.0" if version == "2.0" else "3.0"
+    present = [k for k, tag in _INTERFACE_TAGS.items() if root.find(tag) is not None]
+    if interface is None:
+        if not present:
+            raise fail("neither a CoSimulation nor a ModelExchange interface")
+        interface = present[0]
+    elif interface not in present:
+        kinds = [e.tag for e in root if e.tag in _INTERFACE_TAGS.values()]
+        raise fail(
+            f"no {_INTERFACE_TAGS[interface]} interface "
+            f"(the FMU provides {', '.join(kinds) or 'none'})"
+        )
     try:
         md = fmpy.read_model_description(str(path), validate=True)
     except Exception as e:
         raise fail(f"invalid modelDescription.xml: {e}") from e
-    ident = md.coSimulation.modelIdentifier
-    binary = f"binaries/{fmpy.platform}/{ident}{fmpy.sharedLibraryExtension}"
+    ident = (md.coSimulation if interface == "cs" else md.modelExchange).modelIdentifier
+    folder = fmpy.platform if fmi_version == "2.0" else fmpy.platform_tuple
+    binary = f"binaries/{folder}/{ident}{fmpy.sharedLibraryExtension}"
     if binary not in names:
         platforms = sorted(
             {n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2}
@@ -176,15 +207,21 @@ def check_archive(path: str | Path) -> ArchiveInfo:
             f"no binary for this platform: {binary} is missing "
             f"(binaries for: {', '.join(p for p in platforms if p) or 'none'})"
         )
-    return ArchiveInfo(path, md, binary)
+    return ArchiveInfo(path, md, binary, fmi_version, interface)
 
 
 def _cleanup(directory: str) -> None:
     shutil.rmtree(directory, ignore_errors=True)
 
 
+#: FMPy's variable type names (FMI 2.0 and 3.0) -> how the harness exchanges them
+VALUE_KINDS = {"Real": "real", "Float64": "real", "Integer": "int", "Int32": "int",
+               "Boolean": "bool"}
+
+
 class FmuUnit(Unit):
-    """An FMI 2.0 co-simulation FMU as a unit.
+    """An FMI 2.0 co-simulation FMU as a unit (and the base of the FMI 3.0 / Model Exchange
+    units: see the module docstring).
 
     Parameters
     ----------
@@ -203,6 +240,14 @@ class FmuUnit(Unit):
         ask the FMU for debug logging (errors are logged either way).
     """
 
+    #: what this class drives (check_archive's interface; accepted FMI versions)
+    INTERFACE = "cs"
+    FMI_VERSIONS: tuple[str, ...] = ("2.0",)
+    #: prefix of the FMI function names in messages, ctypes type of Boolean values
+    _PREFIX = "fmi2"
+    _BOOL: Any = ctypes.c_int
+    _INT_NAME = "Integer"
+
     def __init__(
         self,
         path: str | Path,
@@ -212,7 +257,15 @@ class FmuUnit(Unit):
         step_size: float | None = None,
         logging_on: bool = False,
     ) -> None:
-        info = check_archive(path)
+        info = check_archive(path, self.INTERFACE)
+        if info.fmi_version not in self.FMI_VERSIONS:
+            kind = {"cs": "co-simulation", "me": "Model Exchange"}[info.interface]
+            raise FmuArchiveError(
+                f"{info.path}: an FMI {info.fmi_version} {kind} FMU, which {type(self).__name__} "
+                "does not drive (harness.fmi.open_fmu picks the unit for an FMU)"
+            )
+        self.archive = info
+        self.fmi_version = info.fmi_version
         self.path = info.path
         md = self.model_description = info.model_description
         self.name = name or md.modelName
@@ -238,7 +291,7 @@ class FmuUnit(Unit):
         self._prepare_io(pm, variables)
         self.messages: collections.deque[str] = collections.deque(maxlen=20)
         self.logger = logging.getLogger(f"harness.fmu.{self.name}")
-        self._fmu: FMU2Slave | None = None
+        self._fmu: Any = None
         self._dir: str | None = None
         self._state = "created"  # created -> instantiated -> initialized -> terminated / error
         self._t: float | None = None
@@ -283,9 +336,9 @@ class FmuUnit(Unit):
                 continue
             if not math.isfinite(fv):
                 problems.append(f"parameter {key!r}: {value!r} is not finite")
-            elif v.type in ("Integer", "Boolean") and fv != int(fv):
+            elif VALUE_KINDS.get(v.type) in ("int", "bool") and fv != int(fv):
                 problems.append(f"parameter {key!r} is {v.type}, got non-integral {value!r}")
-            elif v.type not in ("Real", "Integer", "Boolean"):
+            elif v.type not in VALUE_KINDS:
                 problems.append(f"parameter {key!r} is of type {v.type}, not settable here")
             else:
                 out.append((v, fv))
@@ -310,28 +363,35 @@ class FmuUnit(Unit):
         self.feedthrough = bool(self.feedthrough_inputs)
 
     def _prepare_io(self, pm: PortMap, variables: dict[str, Any]) -> None:
-        def split(bindings):
-            real = [i for i, b in enumerate(bindings) if variables[b.variable].type == "Real"]
-            intg = [i for i, b in enumerate(bindings) if variables[b.variable].type != "Real"]
-            return real, intg
+        def split(bindings, kind):
+            return [i for i, b in enumerate(bindings)
+                    if VALUE_KINDS.get(variables[b.variable].type) == kind]
 
         c_uint, c_double, c_int = ctypes.c_uint, ctypes.c_double, ctypes.c_int
-        self._in_real, self._in_int = split(pm.inputs)
-        self._out_real, self._out_int = split(pm.outputs)
+        self._in_real, self._out_real = split(pm.inputs, "real"), split(pm.outputs, "real")
+        self._in_int, self._out_int = split(pm.inputs, "int"), split(pm.outputs, "int")
+        self._in_bool, self._out_bool = split(pm.inputs, "bool"), split(pm.outputs, "bool")
         vr = [variables[b.variable].valueReference for b in pm.inputs]
         self._n_in_r, self._n_in_i = len(self._in_real), len(self._in_int)
+        self._n_in_b = len(self._in_bool)
         self._in_vr_r = (c_uint * self._n_in_r)(*[vr[i] for i in self._in_real])
         self._in_val_r = (c_double * self._n_in_r)()
         self._in_vr_i = (c_uint * self._n_in_i)(*[vr[i] for i in self._in_int])
         self._in_val_i = (c_int * self._n_in_i)()
+        self._in_vr_b = (c_uint * self._n_in_b)(*[vr[i] for i in self._in_bool])
+        self._in_val_b = (self._BOOL * self._n_in_b)()
         vr = [variables[b.variable].valueReference for b in pm.outputs]
         self._n_out_r, self._n_out_i = len(self._out_real), len(self._out_int)
+        self._n_out_b = len(self._out_bool)
         self._out_vr_r = (c_uint * self._n_out_r)(*[vr[i] for i in self._out_real])
         self._out_val_r = (c_double * self._n_out_r)()
         self._out_vr_i = (c_uint * self._n_out_i)(*[vr[i] for i in self._out_int])
         self._out_val_i = (c_int * self._n_out_i)()
-        self._in_plain = self._n_in_i == 0 and all(b.identity for b in pm.inputs)
-        self._out_plain = self._n_out_i == 0 and all(b.identity for b in pm.outputs)
+        self._out_vr_b = (c_uint * self._n_out_b)(*[vr[i] for i in self._out_bool])
+        self._out_val_b = (self._BOOL * self._n_out_b)()
+        self._in_plain = self._n_in_i == self._n_in_b == 0 and all(b.identity for b in pm.inputs)
+        self._out_plain = (self._n_out_i == self._n_out_b == 0
+                           and all(b.identity for b in pm.outputs))
         self._in_scale = [(b.scale, b.offset) for b in pm.inputs]
         self._out_scale = [(b.scale, b.offset) for b in pm.outputs]
 
@@ -343,7 +403,7 @@ class FmuUnit(Unit):
         at = f" at t = {self._t:.6g} s" if self._t is not None else ""
         logs = "; ".join(self.messages) or "(no messages)"
         return FmuError(
-            f"FMU {self.name!r} ({self.path.name}): {call} returned fmi2{label}{at}; "
+            f"FMU {self.name!r} ({self.path.name}): {call} returned {self._PREFIX}{label}{at}; "
             f"FMU log: {logs}",
             self.name,
             call,
@@ -358,9 +418,14 @@ class FmuUnit(Unit):
 
     # -- life cycle ---------------------------------------------------------------------------
     def initialize(self, t0: float) -> None:
-        md = self.model_description
         self._t = t0
-        self._dir = tempfile.mkdtemp(prefix=f"scmil_{md.coSimulation.modelIdentifier}_")
+        self._extract()
+        self._open(t0)
+        self._state = "initialized"
+
+    def _extract(self) -> None:
+        """Unpack into a private temp folder (removed at terminate) and pick an instance name."""
+        self._dir = tempfile.mkdtemp(prefix=f"scmil_{self.archive.model_identifier}_")
         self._finalizer = weakref.finalize(self, _cleanup, self._dir)
         with zipfile.ZipFile(self.path) as z:  # entries were checked in check_archive
             z.extractall(self._dir)
@@ -371,50 +436,62 @@ class FmuUnit(Unit):
             inst = f"{self.name}#{n}"
         self.instance_name = inst
         _instances[inst] = self
+
+    def _load(self, cls: Any) -> Any:
+        """The FMPy wrapper ``cls`` (FMU2Slave, FMU3Slave, FMU2Model, ...) on the binary."""
         try:
-            fmu = FMU2Slave(
-                guid=md.guid,
-                modelIdentifier=md.coSimulation.modelIdentifier,
+            fmu = cls(
+                guid=self.model_description.guid,
+                modelIdentifier=self.archive.model_identifier,
                 unzipDirectory=self._dir,
-                instanceName=inst,
+                instanceName=self.instance_name,
             )
         except Exception as e:
             raise FmuArchiveError(f"{self.path}: cannot load the FMU's binary: {e}") from e
         self._fmu = fmu
-        f = fmu._functions
+        return fmu
+
+    def _bind_fmi2(self, f: Any) -> None:
+        self._setReal, self._getReal = f["fmi2SetReal"], f["fmi2GetReal"]
+        self._setInteger, self._getInteger = f["fmi2SetInteger"], f["fmi2GetInteger"]
+        self._setBoolean, self._getBoolean = f["fmi2SetBoolean"], f["fmi2GetBoolean"]
+
+    def _instantiate2(self, fmu: Any, call: str) -> Any:
+        """Instantiate an FMI 2.0 FMU with the shared callbacks; returns the component."""
         try:
             fmu.instantiate(callbacks=_shared_callbacks(), loggingOn=self.logging_on)
         except Exception as e:
-            raise self._fail("fmi2Instantiate", 3) from e
+            raise self._fail(call, 3) from e
         self._state = "instantiated"
-        comp = fmu.component
-        self._comp = comp
-        self._setReal, self._getReal = f["fmi2SetReal"], f["fmi2GetReal"]
-        self._setInteger, self._getInteger = f["fmi2SetInteger"], f["fmi2GetInteger"]
-        self._doStep = f["fmi2DoStep"]
-        self._check("fmi2SetupExperiment", f["fmi2SetupExperiment"], comp, 0, 0.0, t0, 0, 0.0)
+        self._comp = fmu.component
+        self._bind_fmi2(fmu._functions)
+        return self._comp
+
+    def _set_parameters(self) -> None:
         for v, value in self.parameters:
             self._set_one(v, value, "parameter")
+
+    def _open(self, t0: float) -> None:
+        """FMI 2.0 co-simulation: instantiate, parameters, initialization mode."""
+        fmu = self._load(FMU2Slave)
+        f = fmu._functions
+        comp = self._instantiate2(fmu, "fmi2Instantiate")
+        self._doStep = f["fmi2DoStep"]
+        self._check("fmi2SetupExperiment", f["fmi2SetupExperiment"], comp, 0, 0.0, t0, 0, 0.0)
+        self._set_parameters()
         self._check("fmi2EnterInitializationMode", f["fmi2EnterInitializationMode"], comp)
         self._check("fmi2ExitInitializationMode", f["fmi2ExitInitializationMode"], comp)
-        self._state = "initialized"
 
     def _set_one(self, v: Any, value: float, what: str) -> None:
         vr = (ctypes.c_uint * 1)(v.valueReference)
-        if v.type == "Real":
-            self._check(
-                f"fmi2SetReal({v.name})",
-                self._setReal,
-                self._comp,
-                vr,
-                1,
-                (ctypes.c_double * 1)(value),
-            )
+        kind = VALUE_KINDS.get(v.type)
+        if kind == "real":
+            fn, val = self._setReal, (ctypes.c_double * 1)(value)
+        elif kind == "bool":
+            fn, val = self._setBoolean, (self._BOOL * 1)(bool(value))
         else:
-            fn = self._fmu._functions["fmi2SetBoolean" if v.type == "Boolean" else "fmi2SetInteger"]
-            self._check(
-                f"fmi2Set{v.type}({v.name})", fn, self._comp, vr, 1, (ctypes.c_int * 1)(int(value))
-            )
+            fn, val = self._setInteger, (ctypes.c_int * 1)(int(value))
+        self._check(f"{self._PREFIX}Set{v.type}({v.name})", fn, self._comp, vr, 1, val)
 
     def kernel_capable(self) -> bool:
         """The master's C fast path may make this unit's FMI calls itself when its port maps
@@ -464,13 +541,17 @@ class FmuUnit(Unit):
         if self._n_in_i:
             self._in_val_i[:] = [int(round(vals[i])) for i in self._in_int]
             self._check(
-                "fmi2SetInteger",
+                f"{self._PREFIX}Set{self._INT_NAME}",
                 self._setInteger,
                 self._comp,
                 self._in_vr_i,
                 self._n_in_i,
                 self._in_val_i,
             )
+        if self._n_in_b:
+            self._in_val_b[:] = [vals[i] != 0.0 for i in self._in_bool]
+            self._check(f"{self._PREFIX}SetBoolean", self._setBoolean, self._comp,
+                        self._in_vr_b, self._n_in_b, self._in_val_b)
 
     def get_outputs(self) -> Sequence[float]:
         st = self._getReal(self._comp, self._out_vr_r, self._n_out_r, self._out_val_r)
@@ -478,12 +559,12 @@ class FmuUnit(Unit):
             raise self._fail("fmi2GetReal", st)
         if self._out_plain:
             return self._out_val_r[:]
-        out = [0.0] * (self._n_out_r + self._n_out_i)
+        out = [0.0] * (self._n_out_r + self._n_out_i + self._n_out_b)
         for i, v in zip(self._out_real, self._out_val_r, strict=True):
             out[i] = v
         if self._n_out_i:
             self._check(
-                "fmi2GetInteger",
+                f"{self._PREFIX}Get{self._INT_NAME}",
                 self._getInteger,
                 self._comp,
                 self._out_vr_i,
@@ -492,6 +573,11 @@ class FmuUnit(Unit):
             )
             for i, v in zip(self._out_int, self._out_val_i, strict=True):
                 out[i] = float(v)
+        if self._n_out_b:
+            self._check(f"{self._PREFIX}GetBoolean", self._getBoolean, self._comp,
+                        self._out_vr_b, self._n_out_b, self._out_val_b)
+            for i, v in zip(self._out_bool, self._out_val_b, strict=True):
+                out[i] = 1.0 if v else 0.0
         return [s * v + o for v, (s, o) in zip(out, self._out_scale, strict=True)]
 
     def step(self, t: float, h: float) -> None:
@@ -515,16 +601,17 @@ class FmuUnit(Unit):
 
     def terminate(self) -> None:
         fmu, self._fmu = self._fmu, None
+        p = self._PREFIX
         if fmu is not None:
             try:
                 if self._state == "initialized":
-                    st = fmu._functions["fmi2Terminate"](fmu.component)
+                    st = fmu._functions[f"{p}Terminate"](fmu.component)
                     if st > 1:
                         self.logger.warning(
-                            "%s: fmi2Terminate returned %s", self.name, _STATUS[min(st, 5)]
+                            "%s: %sTerminate returned %s", self.name, p, _STATUS[min(st, 5)]
                         )
                 if fmu.component is not None:
-                    fmu._functions["fmi2FreeInstance"](fmu.component)
+                    fmu._functions[f"{p}FreeInstance"](fmu.component)
                 fmu.freeLibrary()
             finally:
                 self._state = "terminated"

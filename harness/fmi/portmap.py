@@ -42,6 +42,8 @@ from harness.cosim.system import ConfigError, normalize_unit
 #: where the port maps of the project's own FMUs live (``<modelName>.toml``)
 
 _ENTRY_KEYS = {"variable", "unit", "fmu_unit", "scale", "offset", "safe", "description"}
+#: variable types that can become ports (FMI 2.0 names, then FMI 3.0 ones)
+EXCHANGEABLE = ("Real", "Integer", "Boolean", "Float64", "Int32")
 
 
 class PortMapError(ConfigError):
@@ -169,7 +171,7 @@ def identity_portmap(md: Any) -> PortMap:
     """Every FMU input and output, under its own name and declared unit."""
     ins, outs = [], []
     for v in md.modelVariables:
-        if v.causality in ("input", "output") and v.type in ("Real", "Integer", "Boolean"):
+        if v.causality in ("input", "output") and v.type in EXCHANGEABLE:
             u = declared_unit(v)
             b = Binding(v.name, v.name, u, u, description=v.description or "")
             (ins if v.causality == "input" else outs).append(b)
@@ -200,10 +202,10 @@ def bind(pm: PortMap, md: Any, fmu_path: str | Path) -> PortMap:
                     f"[{section}] {b.name}: FMU variable {b.variable!r} has causality "
                     f"{v.causality!r}, expected {' or '.join(allowed)}"
                 )
-            if v.type not in ("Real", "Integer", "Boolean"):
+            if v.type not in EXCHANGEABLE:
                 problems.append(
                     f"[{section}] {b.name}: FMU variable {b.variable!r} is of type {v.type}; "
-                    "only Real, Integer and Boolean can be exchanged"
+                    "only Real / Float64, Integer / Int32 and Boolean can be exchanged"
                 )
             if b.variable in seen:
                 problems.append(
