@@ -6,6 +6,8 @@ written). Printed per scenario: the median and min/max wall time of the simulati
 (``Master.run``), the median set-up time (system build, FMU instantiation is inside the run),
 and the real-time factor ``simulated time / median loop wall time``. The issue's goal is
 S1 (``overtake_high_risk``) at least 50x faster than real time on the machine at hand.
+``--fmu MODEL=PATH`` / ``--portmap MODEL=MAP`` (as in ``scmil run``) benchmark the loop with
+another FMU, e.g. a Model Exchange vehicle (goal there: S1 at least 20x).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import sys
 import time
 from pathlib import Path
 
+from harness.cosim.system import ConfigError
 from harness.errors import cli_message
 from harness.scenario import ScenarioError, load_scenario
 
@@ -25,18 +28,21 @@ DEFAULT = ("overtake_high_risk", "overtake_low_risk", "overtake_return", "lane_k
 GOAL = ("overtake_high_risk", 50.0)
 
 
-def bench(stems: list[str], repeat: int) -> list[dict[str, float | str]]:
+def bench(stems: list[str], repeat: int, fmu_over: dict[str, Path] | None = None,
+          portmaps: dict[str, Path] | None = None) -> list[dict[str, float | str]]:
     from fmus.build import ensure_built
-    from harness.scenario.runner import simulate_scenario
+    from harness.scenario.runner import FMU_MODELS, simulate_scenario
 
-    fmus = ensure_built()
+    fmu_over = fmu_over or {}
+    own = [m for m in FMU_MODELS if m not in fmu_over]
+    fmus = {**(ensure_built(own) if own else {}), **fmu_over}
     rows = []
     for stem in stems:
         sc = load_scenario(stem)
         walls, totals = [], []
         for _ in range(repeat):
             t0 = time.perf_counter()
-            _, _, error, wall = simulate_scenario(sc, fmus)
+            _, _, error, wall = simulate_scenario(sc, fmus, portmaps=portmaps)
             totals.append(time.perf_counter() - t0)
             if error:
                 raise RuntimeError(f"{stem}: run failed: {error}")
@@ -56,12 +62,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("scenarios", nargs="*", default=list(DEFAULT), metavar="SCENARIO")
     ap.add_argument("--repeat", type=int, default=5, help="runs per scenario (median)")
     ap.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    ap.add_argument("--fmu", action="append", default=[], metavar="MODEL=PATH",
+                    help="use this FMU for MODEL, as in scmil run; repeatable")
+    ap.add_argument("--portmap", action="append", default=[], metavar="MODEL=MAP",
+                    help="port map for MODEL, as in scmil run; repeatable")
     args = ap.parse_args(argv)
     if args.repeat < 1:
         ap.error("--repeat must be >= 1")
+    from harness.commands.run import _model_paths
+
     try:
-        rows = bench(args.scenarios, args.repeat)
-    except ScenarioError as e:
+        fmu_over = _model_paths(args.fmu, "--fmu")
+        rows = bench(args.scenarios, args.repeat, fmu_over, _model_paths(args.portmap, "--portmap"))
+        for model, path in fmu_over.items():
+            print(f"{model}: {path}")
+    except (ScenarioError, ConfigError) as e:
         print(cli_message(e), file=sys.stderr)
         return 2
     print(f"{'scenario':<26} {'sim [s]':>8} {'wall med [s]':>13} {'min':>7} {'max':>7} "

@@ -62,7 +62,9 @@ _PD = ctypes.POINTER(ctypes.c_double)
 class _MeFmu(ctypes.Structure):
     _fields_ = [("comp", _P), ("set_time", _P), ("set_x", _P), ("get_dx", _P), ("get_z", _P),
                 ("completed", _P), ("data", _P), ("nx", _I), ("nz", _I), ("fmi3", _I),
-                ("status", _I), ("failed_call", _I), ("t_fail", _D), ("n_rhs", ctypes.c_long)]
+                ("status", _I), ("failed_call", _I), ("t_fail", _D), ("n_rhs", ctypes.c_long),
+                ("cv_mem", _P), ("cv_y", _P), ("cv_reinit", _P), ("cv_set_stop", _P),
+                ("cv_step", _P), ("cv_get_last", _P), ("cv_set_init", _P)]
 
 
 _lib: Any = None
@@ -75,6 +77,8 @@ def _helpers() -> Any:
         lib.scmil_me_fixed.argtypes = [ctypes.POINTER(_MeFmu), _I, _D, _D, ctypes.c_long, _PD,
                                        _PD, _PD, _PD, ctypes.POINTER(_I)]
         lib.scmil_me_fixed.restype = ctypes.c_long
+        lib.scmil_me_cvode.argtypes = [ctypes.POINTER(_MeFmu), _D, _D, _I, _PD, _PD]
+        lib.scmil_me_cvode.restype = _I
         _lib = lib
     return _lib
 
@@ -124,7 +128,10 @@ class MeUnit(FmuUnit):
         #: statistics: events handled, right-hand-side evaluations, integrator restarts
         self.events = {"time": 0, "state": 0, "step": 0}
         self.restarts = 0
+        #: (time, "initial" | "time" | "state" | "step") of every event handled
+        self.event_log: list[tuple[float, str]] = []
         self._cv: Any = None
+        self._inputs_changed = False
 
     def kernel_capable(self) -> bool:
         return False  # the fast path's kernel drives FMI 2.0 co-simulation FMUs only
@@ -161,7 +168,6 @@ class MeUnit(FmuUnit):
             get_dx = f["fmi3GetContinuousStateDerivatives"]
         self._f = f
         self._check(f"{p}ExitInitializationMode", f[f"{p}ExitInitializationMode"], comp)
-        self._time = t0
         self._x = (_D * max(1, self.nx))()
         self._z = (_D * max(1, self.nz))()
         self._z_prev = (_D * max(1, self.nz))()
@@ -173,13 +179,20 @@ class MeUnit(FmuUnit):
             _addr(f[f"{p}CompletedIntegratorStep"]) if self.needs_completed else 0, 0,
             self.nx, self.nz, int(self.fmi_version == "3.0"), 0, 0, 0.0, 0)
         self._lib = _helpers()
+        self._advance = self._advance_cvode if self.solver == "cvode" else self._advance_fixed
+        self._me_ref = ctypes.byref(self._me)
+        self._cvode = self._lib.scmil_me_cvode
+        self._tret = _D()
+        self._tret_ref = ctypes.byref(self._tret)
+        self._reinit = 1
         self._event(t0, enter=False)  # the initial event iteration, then continuous-time mode
 
     # -- events ---------------------------------------------------------------------------------
-    def _event(self, t: float, enter: bool = True) -> None:
+    def _event(self, t: float, reason: str = "initial", enter: bool = True) -> None:
         """Event mode at ``t``: discrete-state iteration, back to continuous time, restart."""
         p, f, comp = self._PREFIX, self._f, self._comp
         self._t = t
+        self.event_log.append((t, reason))
         if enter:
             self._check(f"{p}EnterEventMode", f[f"{p}EnterEventMode"], comp)
         changed = False
@@ -258,18 +271,23 @@ class MeUnit(FmuUnit):
 
     # -- CVode ---------------------------------------------------------------------------------
     def _cvode_restart(self, t: float) -> None:
-        import fmpy.sundials as sun
-
         if self._cv is None:
+            import fmpy.sundials as sun
+
             self._cv = _CVode(self, sun, t)
-        else:
-            self._cv.reinit(t)
+        self._reinit = 1  # done by the next segment's C call
 
     def _advance_cvode(self, t: float, t_stop: float, span: float) -> tuple[float, str | None]:
-        t_reached, root = self._cv.integrate(t_stop)
-        if root and self.nz:
+        """CVode from ``t`` to ``t_stop`` or the first root (one C call: restart if due,
+        integrate, FMU left at the point reached)."""
+        flag = self._cvode(self._me_ref, t, t_stop, self._reinit, self._x, self._tret_ref)
+        self._reinit = 0
+        if flag < 0:
+            raise self._c_failed(f"CVode failed (flag {flag})")
+        if flag == 2:  # CV_ROOT_RETURN
             self.events["state"] += 1
-        return t_reached, "state" if root else None
+            return self._tret.value, "state"
+        return self._tret.value, None
 
     # -- fixed step ------------------------------------------------------------------------------
     def _advance_fixed(self, t: float, t_stop: float, span: float) -> tuple[float, str | None]:
@@ -326,19 +344,26 @@ class MeUnit(FmuUnit):
 
     def step(self, t: float, h: float) -> None:
         self._t = t
-        if getattr(self, "_inputs_changed", False):
+        if self._inputs_changed:
             self._inputs_changed = False
-            if self.solver == "cvode":  # a jump of the right-hand side: no CVode history across it
-                self._restart(t)
+            self._reinit = 2  # a jump of the right-hand side: no CVode history across it
+            self.restarts += 1
         t_end = t + h
-        eps = 1e-12 * max(1.0, abs(t_end))
-        time = t
-        advance = self._advance_cvode if self.solver == "cvode" else self._advance_fixed
+        eps = 1e-12 * (1.0 + abs(t_end))
+        te = self._next_event
+        if te is None or te > t_end + eps:  # no time event due in this step: one segment
+            time, why = self._advance(t, t_end, h)
+            if why is None and not (self.needs_completed and self._step_event(time)):
+                return
+            if why is None:
+                self.events["step"] += 1
+            self._event(time, why or "step")
+        else:
+            time = t
         while time < t_end - eps:
             te = self._next_event
             t_stop = te if te is not None and te < t_end - eps else t_end
-            span = h if time == t and t_stop == t_end else t_stop - time
-            time, why = advance(time, t_stop, span)
+            time, why = self._advance(time, t_stop, t_stop - time)
             self._t = time
             if why is None and self._step_event(time):
                 why = "step"
@@ -347,8 +372,7 @@ class MeUnit(FmuUnit):
             if time_event:
                 self.events["time"] += 1
             if why is not None or time_event:
-                self._event(time)
-        self._time = t_end
+                self._event(time, "time" if time_event else why)
 
     def terminate(self) -> None:
         if self._cv is not None:
@@ -392,33 +416,17 @@ class _CVode:
         set_ud = sundials_cvode.CVodeSetUserData
         set_ud.argtypes, set_ud.restype = [_P, _P], _I
         _ok(set_ud(self.mem, ctypes.addressof(unit._me)), "CVodeSetUserData")
-        self.set_stop = sundials_cvode.CVodeSetStopTime
-        self.set_stop.argtypes, self.set_stop.restype = [_P, _D], _I
-        self.tret = _D()
-        self.root_info = (_I * max(1, unit.nz))()
+        me = unit._me
+        me.cv_mem, me.cv_y = self.mem, ctypes.cast(self.y, _P).value
+        me.cv_reinit = _addr(sundials_cvode.CVodeReInit)
+        me.cv_set_stop = _addr(sundials_cvode.CVodeSetStopTime)
+        me.cv_step = _addr(sundials_cvode.CVode)
+        me.cv_get_last = _addr(sundials_cvode.CVodeGetLastStep)
+        me.cv_set_init = _addr(sundials_cvode.CVodeSetInitStep)
 
     def _copy_in(self) -> None:
         u = self.unit
         ctypes.memmove(self.py, u._x, 8 * u.nx)
-
-    def reinit(self, t: float) -> None:
-        self._copy_in()
-        _ok(self.sun.CVodeReInit(self.mem, t, self.y), "CVodeReInit")
-
-    def integrate(self, t_stop: float) -> tuple[float, bool]:
-        """Integrate to ``t_stop`` (never past it) or to the first root; the FMU and the unit's
-        state array are left at the point reached."""
-        u, sun = self.unit, self.sun
-        _ok(self.set_stop(self.mem, t_stop), "CVodeSetStopTime")
-        flag = sun.CVode(self.mem, t_stop, self.y, ctypes.byref(self.tret), sun.CV_NORMAL)
-        if flag < 0:
-            raise u._c_failed(f"CVode failed (flag {flag})")
-        t = self.tret.value
-        ctypes.memmove(u._x, self.py, 8 * u.nx)
-        p, f = u._PREFIX, u._f
-        u._check(f"{p}SetTime", f[f"{p}SetTime"], u._comp, t)
-        u._check(f"{p}SetContinuousStates", f[f"{p}SetContinuousStates"], u._comp, u._x, u.nx)
-        return t, flag == sun.CV_ROOT_RETURN
 
     def free(self) -> None:
         self.sun.CVodeFree(ctypes.byref(_P(self.mem)))

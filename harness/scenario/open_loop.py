@@ -7,7 +7,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from harness.cosim.system import ConfigError, System
-from harness.fmi.fmu_unit import FmuUnit, check_archive
+from harness.fmi.factory import open_fmu
+from harness.fmi.fmu_unit import check_archive
 from harness.scenario.bundled import default_portmap
 from harness.world.profile_unit import ProfileUnit
 
@@ -39,7 +40,7 @@ def open_loop_system(
     ):
         if pm is None:
             pm = default_portmap(check_archive(path).model_description.modelName)
-        units.append(FmuUnit(path, name=name, portmap=pm, parameters=parameters.get(name)))
+        units.append(open_fmu(path, name=name, portmap=pm, parameters=parameters.get(name)))
     veh, ste = units
     conns = [("steering.delta", "vehicle.delta"), ("vehicle.Fyf", "steering.Fyf")]
     if profile is not None:

@@ -123,8 +123,11 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     ``fmu_paths`` / ``portmaps`` map a model name (Vehicle, Steering, SharedController) to its
     FMU and port map; the defaults are the project's built FMUs and
     ``harness/scenario/portmaps/``. A swapped-in FMU's map must alias the parameters the
-    runner sets (Vehicle: x0, y0, psi0, vx0, m) when the FMU names them differently.
+    runner sets (Vehicle: x0, y0, psi0, vx0, m) when the FMU names them differently. Any
+    FMI 2.0 / 3.0 co-simulation or Model Exchange FMU fits (:func:`harness.fmi.factory.open_fmu`
+    picks the unit).
     """
+    from harness.fmi.factory import open_fmu
     from harness.fmi.fmu_unit import FmuUnit
     from harness.fmi.portmap import load_portmap
     from harness.scenario.bundled import PORTMAP_DIR
@@ -145,8 +148,8 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
         pm = maps[model]
         if model in (portmaps or {}) and not pm.is_file():
             raise ConfigError(f"port map for {model} not found: {pm}")
-        return FmuUnit(fmu_paths[model], name=name, portmap=pm if pm.is_file() else None,
-                       parameters=params, step_size=step)
+        return open_fmu(fmu_paths[model], name=name, portmap=pm if pm.is_file() else None,
+                        parameters=params, step_size=step)
 
     from fmpy import read_model_description
     mds = {m: read_model_description(str(fmu_paths[m])) for m in FMU_MODELS}

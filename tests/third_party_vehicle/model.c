@@ -2,7 +2,8 @@
  * A stand-in for a third-party vehicle FMU, used to test swapping the plant: a LINEAR
  * single-track model (linear tyres, no friction limit, no resistances) whose variables do NOT
  * carry scmil's canonical names, so it only fits the loop through a port map
- * (tests/third_party_vehicle/portmap.toml). Semi-implicit Euler at a fixed 0.25 ms sub-step.
+ * (tests/third_party_vehicle/portmap.toml). Semi-implicit Euler at a fixed 0.25 ms sub-step
+ * as a co-simulation FMU; as a Model Exchange FMU the importer integrates the same ODE.
  */
 #include <math.h>
 
@@ -71,5 +72,34 @@ int scmil_model_do_step(ScmilContext *ctx, double t, double h) {
         s->py += dt * (s->u * sin(s->yaw) + s->v * cos(s->yaw));
     }
     outputs(ctx);
+    return 0;
+}
+
+/* ---- Model Exchange ---- */
+
+int scmil_model_get_states(ScmilContext *ctx, double *x) {
+    const TpState *s = (const TpState *)ctx->state;
+    x[0] = s->px, x[1] = s->py, x[2] = s->yaw, x[3] = s->u, x[4] = s->v, x[5] = s->w;
+    return 0;
+}
+
+int scmil_model_set_states(ScmilContext *ctx, const double *x) {
+    *(TpState *)ctx->state = (TpState){x[0], x[1], x[2], x[3], x[4], x[5]};
+    return 0;
+}
+
+int scmil_model_derivatives(ScmilContext *ctx, double t, double *dx) {
+    (void)t;
+    const TpState *s = (const TpState *)ctx->state;
+    const double *p = ctx->v;
+    double fyf, fyr;
+    forces(p, s, &fyf, &fyr);
+    const double d = p[VR_steer_angle];
+    dx[0] = s->u * cos(s->yaw) - s->v * sin(s->yaw);
+    dx[1] = s->u * sin(s->yaw) + s->v * cos(s->yaw);
+    dx[2] = s->w;
+    dx[3] = (p[VR_drive_force] - fyf * sin(d)) / p[VR_mass] + s->v * s->w;
+    dx[4] = (fyf * cos(d) + fyr) / p[VR_mass] - s->u * s->w;
+    dx[5] = (p[VR_a_front] * fyf * cos(d) - p[VR_b_rear] * fyr) / p[VR_inertia];
     return 0;
 }

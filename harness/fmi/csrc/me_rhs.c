@@ -21,6 +21,10 @@ typedef int (*GetX)(void *, double *, size_t);
 typedef double *(*GetData)(void *);
 typedef int (*Completed2)(void *, int, int *, int *);
 typedef int (*Completed3)(void *, bool, bool *, bool *);
+typedef int (*CvReInit)(void *, double, void *);
+typedef int (*CvSetStop)(void *, double);
+typedef int (*CvStep)(void *, double, void *, double *, int);
+typedef int (*CvGetLast)(void *, double *);
 
 typedef struct {
     void *comp;
@@ -36,6 +40,13 @@ typedef struct {
                         5 CompletedIntegratorStep */
     double t_fail;
     long n_rhs;      /* right-hand-side evaluations (statistics) */
+    /* CVode (from FMPy's SUNDIALS): memory, state vector, CVodeReInit, CVodeSetStopTime, CVode */
+    void *cv_mem, *cv_y;
+    CvReInit cv_reinit;
+    CvSetStop cv_set_stop;
+    CvStep cv_step;
+    CvGetLast cv_get_last; /* CVodeGetLastStep */
+    CvSetStop cv_set_init; /* CVodeSetInitStep */
 } MeFmu;
 
 static int failed(MeFmu *m, int st, int call, double t) {
@@ -143,4 +154,32 @@ long scmil_me_fixed(MeFmu *m, int method, double t, double dt, long n, double *x
         }
     }
     return n;
+}
+
+/*
+ * One CVode segment from t to t_stop (never past it: stop time) or the first root, in one call
+ * from Python: restart first when `reinit` (x -> CVode's vector), then integrate and leave the
+ * FMU (SetTime, SetContinuousStates) and x at the point reached (*tret). Returns CVode's flag
+ * (0 / 1 reached t_stop, 2 root), a negative CVode flag, or -1000 after an FMI error.
+ */
+int scmil_me_cvode(MeFmu *m, double t, double t_stop, int reinit, double *x, double *tret) {
+    double *y = m->data(m->cv_y);
+    if (reinit) {
+        /* Warm restart: the first step is the last one taken (not larger than the segment), so
+         * CVode does not probe its way up from a tiny estimate at every input change. */
+        double h_last = 0.0;
+        if (reinit == 2 && m->cv_get_last(m->cv_mem, &h_last) < 0) h_last = 0.0;
+        for (int j = 0; j < m->nx; j++) y[j] = x[j];
+        int f = m->cv_reinit(m->cv_mem, t, m->cv_y);
+        if (f < 0) return f;
+        if (h_last > 0.0 && m->cv_set_init(m->cv_mem, fmin(h_last, t_stop - t)) < 0) return -1001;
+    }
+    int f = m->cv_set_stop(m->cv_mem, t_stop);
+    if (f < 0) return f;
+    f = m->cv_step(m->cv_mem, t_stop, m->cv_y, tret, 1 /* CV_NORMAL */);
+    if (f < 0) return m->status > 1 ? -1000 : f;
+    for (int j = 0; j < m->nx; j++) x[j] = y[j];
+    if (failed(m, m->set_time(m->comp, *tret), 1, *tret)) return -1000;
+    if (failed(m, m->set_x(m->comp, x, (size_t)m->nx), 2, *tret)) return -1000;
+    return f;
 }
