@@ -11,9 +11,12 @@ co-simulation FMU holds them) and the unit integrates the FMU's continuous state
   event is located by bisection of the sub-step in which an indicator changed sign, to
   :data:`EVENT_TIME_TOLERANCE`.
 
-The right-hand side and root functions run in C (``csrc/me_rhs.c``, compiled on first use like
-the master's fast path): they call the FMU's SetTime / SetContinuousStates / GetDerivatives /
-GetEventIndicators through its own function pointers, so an evaluation costs no Python.
+The whole communication step runs in C (``csrc/me_rhs.c``, compiled on first use like the
+master's fast path): integration, right-hand side and root functions and the event handling
+call the FMU through its own function pointers, so a step costs one call from Python. The C
+step has the signatures of fmi2SetReal / fmi2GetReal / fmi2DoStep (with the unit's C state as
+the component), so the master's fast-path kernel drives this unit like an FMI 2.0
+co-simulation FMU when its port map is plain (FMI 2.0 and 3.0 Model Exchange FMUs alike).
 
 Events, as FMI 2.0 / 3.0 describe them for an importer:
 
@@ -31,7 +34,7 @@ Events, as FMI 2.0 / 3.0 describe them for an importer:
 A change of any input between steps is a discontinuity of the right-hand side, so CVode is
 restarted at a communication point whenever an input changed (the fixed-step methods have no
 history). Errors are :class:`FmuError` naming the FMU, the FMI call and the time, as for
-co-simulation FMUs. The master's C fast path does not drive this unit.
+co-simulation FMUs.
 """
 
 from __future__ import annotations
@@ -42,29 +45,43 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from harness.cosim.fast_path import build_helper
+from harness.cosim.fast_path import KernelHandle, build_helper
+from harness.cosim.system import ConfigError
 from harness.fmi.fmu_unit import FmuError, FmuUnit
 from harness.fmi.portmap import PortMap
 
 SOURCE = Path(__file__).resolve().parent / "csrc" / "me_rhs.c"
-SOLVERS = ("cvode", "rk4", "euler")
-#: a state event found by bisection (fixed-step solvers) is located to this (s)
+SOLVERS = {"cvode": 0, "euler": 1, "rk4": 4}
+#: a state event found by bisection (fixed-step solvers) is located to this (s), as in me_rhs.c
 EVENT_TIME_TOLERANCE = 1e-10
-#: most discrete-state updates one event may need before the FMU is considered stuck
-MAX_EVENT_ITERATIONS = 100
+#: event kinds in the log: 0 initial, then me_rhs.c's WHY_* codes
+EVENT_KINDS = ("initial", "time", "state", "step")
 _CALLS = {1: "SetTime", 2: "SetContinuousStates", 3: "GetDerivatives", 4: "GetEventIndicators",
-          5: "CompletedIntegratorStep"}
+          5: "CompletedIntegratorStep", 6: "EnterEventMode", 7: "discrete-state update",
+          8: "EnterContinuousTimeMode", 9: "GetContinuousStates"}
+_REASONS = {2: "asked to terminate the simulation", 3: "the event iteration did not settle in "
+            "100 discrete-state updates"}
+_LOG = 64
 
-_P, _I, _D = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+_P, _I, _D, _L = ctypes.c_void_p, ctypes.c_int, ctypes.c_double, ctypes.c_long
 _PD = ctypes.POINTER(ctypes.c_double)
 
 
 class _MeFmu(ctypes.Structure):
+    """Mirror of me_rhs.c's MeFmu (same order and types)."""
+
     _fields_ = [("comp", _P), ("set_time", _P), ("set_x", _P), ("get_dx", _P), ("get_z", _P),
                 ("completed", _P), ("data", _P), ("nx", _I), ("nz", _I), ("fmi3", _I),
-                ("status", _I), ("failed_call", _I), ("t_fail", _D), ("n_rhs", ctypes.c_long),
+                ("status", _I), ("failed_call", _I), ("t_fail", _D), ("n_rhs", _L),
                 ("cv_mem", _P), ("cv_y", _P), ("cv_reinit", _P), ("cv_set_stop", _P),
-                ("cv_step", _P), ("cv_get_last", _P), ("cv_set_init", _P)]
+                ("cv_step", _P), ("cv_get_last", _P), ("cv_set_init", _P),
+                ("set_real", _P), ("get_real", _P), ("enter_event", _P), ("discrete", _P),
+                ("enter_ct", _P), ("get_x", _P), ("solver", _I), ("internal_step", _D),
+                ("x", _PD), ("z_prev", _PD), ("z", _PD), ("work", _PD), ("x0", _PD), ("z0", _PD),
+                ("last_in", _PD), ("n_in", _I), ("reinit", _I), ("next_defined", _I),
+                ("next_time", _D), ("n_events", _L * 3), ("restarts", _L), ("reason", _I),
+                ("cv_flag", _I), ("time", _D), ("log_t", _D * _LOG), ("log_kind", _I * _LOG),
+                ("n_log", _L)]
 
 
 _lib: Any = None
@@ -74,11 +91,14 @@ def _helpers() -> Any:
     global _lib
     if _lib is None:
         lib = ctypes.CDLL(str(build_helper(SOURCE, "me_rhs")))
-        lib.scmil_me_fixed.argtypes = [ctypes.POINTER(_MeFmu), _I, _D, _D, ctypes.c_long, _PD,
-                                       _PD, _PD, _PD, ctypes.POINTER(_I)]
-        lib.scmil_me_fixed.restype = ctypes.c_long
-        lib.scmil_me_cvode.argtypes = [ctypes.POINTER(_MeFmu), _D, _D, _I, _PD, _PD]
-        lib.scmil_me_cvode.restype = _I
+        ref = ctypes.POINTER(_MeFmu)
+        lib.scmil_me_do_step.argtypes = [ref, _D, _D, _I]
+        lib.scmil_me_event.argtypes = [ref, _D, _I, _I]
+        lib.scmil_me_set_real.argtypes = [ref, ctypes.POINTER(ctypes.c_uint), ctypes.c_size_t, _PD]
+        lib.scmil_me_get_real.argtypes = lib.scmil_me_set_real.argtypes
+        for fn in (lib.scmil_me_do_step, lib.scmil_me_event, lib.scmil_me_set_real,
+                   lib.scmil_me_get_real):
+            fn.restype = _I
         _lib = lib
     return _lib
 
@@ -110,35 +130,44 @@ class MeUnit(FmuUnit):
         super().__init__(path, name, portmap, parameters, step_size, logging_on)
         where = f"FMU {self.path.name} (unit {self.name!r})"
         if solver not in SOLVERS:
-            raise FmuError(f"{where}: solver must be one of {', '.join(SOLVERS)}, got {solver!r}",
-                           self.name, "configure", None, 3)
-        if not (tolerance > 0 and math.isfinite(tolerance)):
-            raise FmuError(f"{where}: tolerance must be > 0, got {tolerance!r}", self.name,
-                           "configure", None, 3)
+            raise ConfigError(f"{where}: solver must be one of {', '.join(SOLVERS)}, got "
+                              f"{solver!r}")
+        if not (isinstance(tolerance, float | int) and 0 < tolerance < 1):
+            raise ConfigError(f"{where}: tolerance must be in (0, 1), got {tolerance!r}")
         if internal_step is not None and not (internal_step > 0 and math.isfinite(internal_step)):
-            raise FmuError(f"{where}: internal_step must be > 0, got {internal_step!r}", self.name,
-                           "configure", None, 3)
-        self.solver, self.tolerance, self.internal_step = solver, tolerance, internal_step
+            raise ConfigError(f"{where}: internal_step must be > 0, got {internal_step!r}")
+        self.solver, self.tolerance, self.internal_step = solver, float(tolerance), internal_step
         md = self.model_description
         self.nx, self.nz = md.numberOfContinuousStates, md.numberOfEventIndicators
         self.needs_completed = bool(md.modelExchange.needsCompletedIntegratorStep)
         if self.fmi_version == "3.0":  # FMI 3.0 names and Boolean type (ports re-prepared)
             self._PREFIX, self._BOOL, self._INT_NAME = "fmi3", ctypes.c_bool, "Int32"
             self._prepare_io(self.portmap, self._vars)
-        #: statistics: events handled, right-hand-side evaluations, integrator restarts
-        self.events = {"time": 0, "state": 0, "step": 0}
-        self.restarts = 0
-        #: (time, "initial" | "time" | "state" | "step") of every event handled
-        self.event_log: list[tuple[float, str]] = []
         self._cv: Any = None
-        self._inputs_changed = False
+        self._me: _MeFmu | None = None
 
-    def kernel_capable(self) -> bool:
-        return False  # the fast path's kernel drives FMI 2.0 co-simulation FMUs only
+    # -- what the C step did ------------------------------------------------------------------
+    @property
+    def events(self) -> dict[str, int]:
+        """Events handled so far by kind."""
+        n = self._me.n_events if self._me is not None else (0, 0, 0)
+        return {"time": int(n[0]), "state": int(n[1]), "step": int(n[2])}
+
+    @property
+    def event_log(self) -> list[tuple[float, str]]:
+        """(time, kind) of the first 64 events, the initial event iteration first."""
+        me = self._me
+        if me is None:
+            return []
+        return [(me.log_t[i], EVENT_KINDS[me.log_kind[i]]) for i in range(min(me.n_log, _LOG))]
 
     @property
     def n_rhs(self) -> int:
-        return int(self._me.n_rhs) if getattr(self, "_me", None) is not None else 0
+        return int(self._me.n_rhs) if self._me is not None else 0
+
+    @property
+    def restarts(self) -> int:
+        return int(self._me.restarts) if self._me is not None else 0
 
     # -- opening ------------------------------------------------------------------------------
     def _open(self, t0: float) -> None:
@@ -153,7 +182,7 @@ class MeUnit(FmuUnit):
                         self.tolerance, t0, 0, 0.0)
             self._set_parameters()
             self._check("fmi2EnterInitializationMode", f["fmi2EnterInitializationMode"], comp)
-            get_dx = f["fmi2GetDerivatives"]
+            names = ("fmi2GetDerivatives", "fmi2SetReal", "fmi2GetReal", "fmi2NewDiscreteStates")
         else:
             from fmpy.fmi3 import FMU3Model
 
@@ -165,214 +194,90 @@ class MeUnit(FmuUnit):
             self._set_parameters()
             self._check("fmi3EnterInitializationMode", f["fmi3EnterInitializationMode"], comp,
                         True, self.tolerance, t0, False, 0.0)
-            get_dx = f["fmi3GetContinuousStateDerivatives"]
-        self._f = f
+            names = ("fmi3GetContinuousStateDerivatives", "fmi3SetFloat64", "fmi3GetFloat64",
+                     "fmi3UpdateDiscreteStates")
         self._check(f"{p}ExitInitializationMode", f[f"{p}ExitInitializationMode"], comp)
-        self._x = (_D * max(1, self.nx))()
-        self._z = (_D * max(1, self.nz))()
-        self._z_prev = (_D * max(1, self.nz))()
-        self._work = (_D * (5 * max(1, self.nx)))()
-        self._last_in: list[float] | None = None
-        self._me = _MeFmu(
+        self._f = f
+        nx, nz = max(1, self.nx), max(1, self.nz)
+        arrays = self._arrays = {k: (_D * n)() for k, n in (
+            ("x", nx), ("z_prev", nz), ("z", nz), ("work", 5 * nx), ("x0", nx), ("z0", nz),
+            ("last_in", max(1, self._n_in_r)))}
+        arrays["last_in"][:] = [math.nan] * len(arrays["last_in"])  # the first set is a change
+        get_dx, set_real, get_real, discrete = (_addr(f[n]) for n in names)
+        me = self._me = _MeFmu(
             comp.value if hasattr(comp, "value") else comp, _addr(f[f"{p}SetTime"]),
-            _addr(f[f"{p}SetContinuousStates"]), _addr(get_dx), _addr(f[f"{p}GetEventIndicators"]),
+            _addr(f[f"{p}SetContinuousStates"]), get_dx, _addr(f[f"{p}GetEventIndicators"]),
             _addr(f[f"{p}CompletedIntegratorStep"]) if self.needs_completed else 0, 0,
-            self.nx, self.nz, int(self.fmi_version == "3.0"), 0, 0, 0.0, 0)
-        self._lib = _helpers()
-        self._advance = self._advance_cvode if self.solver == "cvode" else self._advance_fixed
-        self._me_ref = ctypes.byref(self._me)
-        self._cvode = self._lib.scmil_me_cvode
-        self._tret = _D()
-        self._tret_ref = ctypes.byref(self._tret)
-        self._reinit = 1
-        self._event(t0, enter=False)  # the initial event iteration, then continuous-time mode
-
-    # -- events ---------------------------------------------------------------------------------
-    def _event(self, t: float, reason: str = "initial", enter: bool = True) -> None:
-        """Event mode at ``t``: discrete-state iteration, back to continuous time, restart."""
-        p, f, comp = self._PREFIX, self._f, self._comp
-        self._t = t
-        self.event_log.append((t, reason))
-        if enter:
-            self._check(f"{p}EnterEventMode", f[f"{p}EnterEventMode"], comp)
-        changed = False
-        for _ in range(MAX_EVENT_ITERATIONS):
-            if p == "fmi2":
-                from fmpy.fmi2 import fmi2EventInfo
-
-                info = fmi2EventInfo()
-                self._check("fmi2NewDiscreteStates", f["fmi2NewDiscreteStates"], comp,
-                            ctypes.byref(info))
-                again, terminate = info.newDiscreteStatesNeeded, info.terminateSimulation
-                changed |= bool(info.valuesOfContinuousStatesChanged)
-                next_defined, next_time = info.nextEventTimeDefined, info.nextEventTime
-            else:
-                flags = [ctypes.c_bool() for _ in range(5)]
-                nt = _D()
-                self._check("fmi3UpdateDiscreteStates", f["fmi3UpdateDiscreteStates"], comp,
-                            *(ctypes.byref(b) for b in flags), ctypes.byref(nt))
-                again, terminate, _nominals, values, next_defined = (b.value for b in flags)
-                changed |= values
-                next_time = nt.value
-            if terminate:
-                self._state = "error"
-                raise FmuError(f"FMU {self.name!r} ({self.path.name}): asked to terminate the "
-                               f"simulation at t = {t:.6g} s (event update)", self.name,
-                               f"{p}{'NewDiscreteStates' if p == 'fmi2' else 'UpdateDiscreteStates'}",
-                               t, 3)
-            if not again:
-                break
-        else:
-            raise FmuError(f"FMU {self.name!r} ({self.path.name}): the event iteration at "
-                           f"t = {t:.6g} s did not settle in {MAX_EVENT_ITERATIONS} updates",
-                           self.name, f"{p}NewDiscreteStates", t, 3)
-        self._next_event = float(next_time) if next_defined else None
-        self._check(f"{p}EnterContinuousTimeMode", f[f"{p}EnterContinuousTimeMode"], comp)
-        if changed or enter is False:
-            self._check(f"{p}GetContinuousStates", f[f"{p}GetContinuousStates"], comp, self._x,
-                        self.nx)
-        self._restart(t)
-
-    def _restart(self, t: float) -> None:
-        """(Re)start the integrator at ``t`` from the current states."""
-        self.restarts += 1
-        p, f, comp = self._PREFIX, self._f, self._comp
-        self._check(f"{p}SetTime", f[f"{p}SetTime"], comp, t)
-        self._check(f"{p}SetContinuousStates", f[f"{p}SetContinuousStates"], comp, self._x,
-                    self.nx)
-        if self.nz:
-            self._check(f"{p}GetEventIndicators", f[f"{p}GetEventIndicators"], comp,
-                        self._z_prev, self.nz)
+            self.nx, self.nz, int(self.fmi_version == "3.0"))
+        me.set_real, me.get_real, me.discrete = set_real, get_real, discrete
+        me.enter_event, me.enter_ct = (_addr(f[f"{p}EnterEventMode"]),
+                                       _addr(f[f"{p}EnterContinuousTimeMode"]))
+        me.get_x = _addr(f[f"{p}GetContinuousStates"])
+        me.solver, me.internal_step = SOLVERS[self.solver], self.internal_step or 0.0
+        for k, arr in arrays.items():
+            setattr(me, k, ctypes.cast(arr, _PD))
+        me.n_in = self._n_in_r
+        lib = self._lib = _helpers()
+        self._me_ref = ctypes.byref(me)
+        self._do_step = lib.scmil_me_do_step
+        self._me_set, self._me_get = lib.scmil_me_set_real, lib.scmil_me_get_real
+        if lib.scmil_me_event(self._me_ref, t0, 0, 0) > 1:  # initial event iteration
+            raise self._fail(f"{p}ExitInitializationMode (initial event iteration)", 3)
         if self.solver == "cvode":
-            self._cvode_restart(t)
-
-    def _c_failed(self, what: str) -> FmuError:
-        me = self._me
-        if me.status > 1:
-            self._t = me.t_fail
-            return self._fail(f"{self._PREFIX}{_CALLS.get(me.failed_call, '?')}", me.status)
-        return FmuError(f"FMU {self.name!r} ({self.path.name}): {what} at t = {self._t:.6g} s",
-                        self.name, what, self._t, 3)
-
-    def _step_event(self, t: float) -> bool:
-        """CompletedIntegratorStep (if the FMU needs it): True when it asks for an event."""
-        if not self.needs_completed:
-            return False
-        p = self._PREFIX
-        b = ctypes.c_int if p == "fmi2" else ctypes.c_bool
-        enter, term = b(), b()
-        self._check(f"{p}CompletedIntegratorStep", self._f[f"{p}CompletedIntegratorStep"],
-                    self._comp, True, ctypes.byref(enter), ctypes.byref(term))
-        if term.value:
-            raise FmuError(f"FMU {self.name!r} ({self.path.name}): asked to terminate the "
-                           f"simulation at t = {t:.6g} s (completed integrator step)",
-                           self.name, f"{p}CompletedIntegratorStep", t, 3)
-        return bool(enter.value)
-
-    # -- CVode ---------------------------------------------------------------------------------
-    def _cvode_restart(self, t: float) -> None:
-        if self._cv is None:
             import fmpy.sundials as sun
 
-            self._cv = _CVode(self, sun, t)
-        self._reinit = 1  # done by the next segment's C call
+            self._cv = _CVode(self, sun, t0)
 
-    def _advance_cvode(self, t: float, t_stop: float, span: float) -> tuple[float, str | None]:
-        """CVode from ``t`` to ``t_stop`` or the first root (one C call: restart if due,
-        integrate, FMU left at the point reached)."""
-        flag = self._cvode(self._me_ref, t, t_stop, self._reinit, self._x, self._tret_ref)
-        self._reinit = 0
-        if flag < 0:
-            raise self._c_failed(f"CVode failed (flag {flag})")
-        if flag == 2:  # CV_ROOT_RETURN
-            self.events["state"] += 1
-            return self._tret.value, "state"
-        return self._tret.value, None
-
-    # -- fixed step ------------------------------------------------------------------------------
-    def _advance_fixed(self, t: float, t_stop: float, span: float) -> tuple[float, str | None]:
-        """Sub-steps from ``t`` to ``t_stop`` (``span`` = their distance, given exactly by the
-        caller: a whole communication step is ``h``, not ``(t + h) - t``)."""
-        lib, me = self._lib, ctypes.byref(self._me)
-        method = 4 if self.solver == "rk4" else 1
-        hmax = self.internal_step or span
-        n = max(1, math.ceil(span / hmax - 1e-9))
-        dt = span / n
-        why = _I()
-        k = lib.scmil_me_fixed(me, method, t, dt, n, self._x, self._work, self._z_prev, self._z,
-                               ctypes.byref(why))
-        if k < 0:
-            raise self._c_failed("fixed-step integration")
-        if why.value == 0:
-            return t_stop, None
-        if why.value in (2, 3):
-            if why.value == 3:
-                raise FmuError(f"FMU {self.name!r} ({self.path.name}): asked to terminate the "
-                               f"simulation at t = {t + k * dt:.6g} s", self.name,
-                               f"{self._PREFIX}CompletedIntegratorStep", t + k * dt, 3)
-            self.events["step"] += 1
-            return t + k * dt, "step"
-        # an indicator changed sign in sub-step k: bisect it, end the segment just after
-        t0 = t + k * dt
-        x0, z0 = self._x[:], self._z_prev[:]
-        lo, hi = 0.0, dt
-        while hi - lo > EVENT_TIME_TOLERANCE:
-            mid = 0.5 * (lo + hi)
-            self._x[:], self._z_prev[:] = x0, z0
-            if lib.scmil_me_fixed(me, method, t0, mid, 1, self._x, self._work, self._z_prev,
-                                  self._z, ctypes.byref(why)) < 0:
-                raise self._c_failed("event location")
-            lo, hi = (lo, mid) if why.value == 1 else (mid, hi)
-        self._x[:] = x0
-        nz, self._me.nz = self._me.nz, 0  # the step across the crossing, indicators not checked
-        try:
-            if lib.scmil_me_fixed(me, method, t0, hi, 1, self._x, self._work, self._z_prev,
-                                  self._z, ctypes.byref(why)) < 0:
-                raise self._c_failed("event location")
-        finally:
-            self._me.nz = nz
-        self.events["state"] += 1
-        return t0 + hi, "state"
+    def _fail(self, call: str, status: int) -> FmuError:
+        """FmuUnit's error, with what the C step found (failing FMI call, CVode flag, ...)."""
+        me = self._me
+        if me is not None and me.reason:
+            self._t = me.t_fail
+            what = {1: f"{self._PREFIX}{_CALLS.get(me.failed_call, '?')} returned status "
+                       f"{me.status}", 4: f"CVode failed with flag {me.cv_flag}"}.get(
+                me.reason, _REASONS.get(me.reason, "?"))
+            self.messages.append(f"[Model Exchange step] {what} at t = {me.t_fail:.9g} s")
+            me.reason = 0
+        return super()._fail(call, status)
 
     # -- unit interface ----------------------------------------------------------------------
+    def kernel_capable(self) -> bool:
+        """The C step has fmi2SetReal / fmi2GetReal / fmi2DoStep signatures (component = the
+        unit's C state), so the fast path can drive it when the port map is plain."""
+        return self._in_plain and self._out_plain
+
+    def kernel_handle(self) -> KernelHandle:
+        lib = self._lib
+        return KernelHandle(ctypes.addressof(self._me), _addr(lib.scmil_me_set_real),
+                            _addr(lib.scmil_me_get_real), _addr(lib.scmil_me_do_step),
+                            self._in_vr_r, self._in_val_r, self._n_in_r, self._out_vr_r,
+                            self._out_val_r, self._n_out_r)
+
     def set_inputs(self, values: Sequence[float]) -> None:
+        if self._in_plain:
+            self._in_val_r[:] = values
+            st = self._me_set(self._me_ref, self._in_vr_r, self._n_in_r, self._in_val_r)
+            if st > 1:
+                raise self._fail(f"{self._PREFIX}SetReal", st)
+            return
         super().set_inputs(values)
-        vals = list(values)
-        if vals != self._last_in:
-            self._inputs_changed = self._last_in is not None
-            self._last_in = vals
+        me = self._me
+        if me.solver == 0 and not me.reinit:  # set around the change detection: restart
+            me.reinit, me.restarts = 2, me.restarts + 1
+
+    def get_outputs(self) -> Sequence[float]:
+        if self._out_plain:
+            st = self._me_get(self._me_ref, self._out_vr_r, self._n_out_r, self._out_val_r)
+            if st > 1:
+                raise self._fail(f"{self._PREFIX}GetReal", st)
+            return self._out_val_r[:]
+        return super().get_outputs()
 
     def step(self, t: float, h: float) -> None:
         self._t = t
-        if self._inputs_changed:
-            self._inputs_changed = False
-            self._reinit = 2  # a jump of the right-hand side: no CVode history across it
-            self.restarts += 1
-        t_end = t + h
-        eps = 1e-12 * (1.0 + abs(t_end))
-        te = self._next_event
-        if te is None or te > t_end + eps:  # no time event due in this step: one segment
-            time, why = self._advance(t, t_end, h)
-            if why is None and not (self.needs_completed and self._step_event(time)):
-                return
-            if why is None:
-                self.events["step"] += 1
-            self._event(time, why or "step")
-        else:
-            time = t
-        while time < t_end - eps:
-            te = self._next_event
-            t_stop = te if te is not None and te < t_end - eps else t_end
-            time, why = self._advance(time, t_stop, t_stop - time)
-            self._t = time
-            if why is None and self._step_event(time):
-                why = "step"
-                self.events["step"] += 1
-            time_event = te is not None and time >= te - eps
-            if time_event:
-                self.events["time"] += 1
-            if why is not None or time_event:
-                self._event(time, "time" if time_event else why)
+        st = self._do_step(self._me_ref, t, h, 1)
+        if st > 1:
+            raise self._fail("Model Exchange step", st)
 
     def terminate(self) -> None:
         if self._cv is not None:
@@ -426,7 +331,7 @@ class _CVode:
 
     def _copy_in(self) -> None:
         u = self.unit
-        ctypes.memmove(self.py, u._x, 8 * u.nx)
+        ctypes.memmove(self.py, u._arrays["x"], 8 * u.nx)
 
     def free(self) -> None:
         self.sun.CVodeFree(ctypes.byref(_P(self.mem)))
