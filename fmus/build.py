@@ -296,7 +296,8 @@ def build_fmu(spec: FmuSpec, out_dir: Path | str, variant: Variant = FMI2_CS) ->
                 f"$ {shlex.join(cmd)}\n{proc.stderr.strip()}"
             )
         if proc.stderr.strip():
-            print(f"{spec.name} ({variant.label}): compiler warnings:\n{proc.stderr.strip()}", file=sys.stderr)
+            print(f"{spec.name} ({variant.label}): compiler warnings:\n{proc.stderr.strip()}",
+                  file=sys.stderr)
 
         fmu_tmp = tmpd / f"{spec.name}.fmu"
         members: dict[str, bytes] = {

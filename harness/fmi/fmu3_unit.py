@@ -99,7 +99,8 @@ class Fmu3Unit(FmuUnit):
                     if terminate else "asked for event handling")
             self._state = "error"
             raise FmuError(
-                f"FMU {self.name!r} ({self.path.name}): fmi3DoStep from t = {t:.6g} s (h = {h:g} s) "
-                f"{what} at t = {last:.6g} s; the harness steps on a fixed grid without event "
+                f"FMU {self.name!r} ({self.path.name}): fmi3DoStep from t = {t:.6g} s "
+                f"(h = {h:g} s) {what} at t = {last:.6g} s; the harness steps on a fixed grid "
+                "without event "
                 "mode and instantiated it with earlyReturnAllowed = eventModeUsed = false",
                 self.name, "fmi3DoStep", t, 3)
