@@ -71,6 +71,7 @@ class Fmu3Unit(FmuUnit):
     _PREFIX = "fmi3"
     _BOOL = ctypes.c_bool
     _INT_NAME = "Int32"
+    _REAL_NAME = "Float64"
 
     def kernel_capable(self) -> bool:
         return False  # the fast path's kernel makes FMI 2.0 calls

@@ -247,6 +247,7 @@ class FmuUnit(Unit):
     _PREFIX = "fmi2"
     _BOOL: Any = ctypes.c_int
     _INT_NAME = "Integer"
+    _REAL_NAME = "Real"
 
     def __init__(
         self,
@@ -525,13 +526,13 @@ class FmuUnit(Unit):
             self._in_val_r[:] = values
             st = self._setReal(self._comp, self._in_vr_r, self._n_in_r, self._in_val_r)
             if st > 1:
-                raise self._fail("fmi2SetReal", st)
+                raise self._fail(f"{self._PREFIX}Set{self._REAL_NAME}", st)
             return
         vals = [(v - o) / s for v, (s, o) in zip(values, self._in_scale, strict=True)]
         if self._n_in_r:
             self._in_val_r[:] = [vals[i] for i in self._in_real]
             self._check(
-                "fmi2SetReal",
+                f"{self._PREFIX}Set{self._REAL_NAME}",
                 self._setReal,
                 self._comp,
                 self._in_vr_r,
@@ -556,7 +557,7 @@ class FmuUnit(Unit):
     def get_outputs(self) -> Sequence[float]:
         st = self._getReal(self._comp, self._out_vr_r, self._n_out_r, self._out_val_r)
         if st > 1:
-            raise self._fail("fmi2GetReal", st)
+            raise self._fail(f"{self._PREFIX}Get{self._REAL_NAME}", st)
         if self._out_plain:
             return self._out_val_r[:]
         out = [0.0] * (self._n_out_r + self._n_out_i + self._n_out_b)

@@ -142,6 +142,7 @@ class MeUnit(FmuUnit):
         self.needs_completed = bool(md.modelExchange.needsCompletedIntegratorStep)
         if self.fmi_version == "3.0":  # FMI 3.0 names and Boolean type (ports re-prepared)
             self._PREFIX, self._BOOL, self._INT_NAME = "fmi3", ctypes.c_bool, "Int32"
+            self._REAL_NAME = "Float64"
             self._prepare_io(self.portmap, self._vars)
         self._cv: Any = None
         self._me: _MeFmu | None = None
@@ -258,7 +259,7 @@ class MeUnit(FmuUnit):
             self._in_val_r[:] = values
             st = self._me_set(self._me_ref, self._in_vr_r, self._n_in_r, self._in_val_r)
             if st > 1:
-                raise self._fail(f"{self._PREFIX}SetReal", st)
+                raise self._fail(f"{self._PREFIX}Set{self._REAL_NAME}", st)
             return
         super().set_inputs(values)
         me = self._me
@@ -269,7 +270,7 @@ class MeUnit(FmuUnit):
         if self._out_plain:
             st = self._me_get(self._me_ref, self._out_vr_r, self._n_out_r, self._out_val_r)
             if st > 1:
-                raise self._fail(f"{self._PREFIX}GetReal", st)
+                raise self._fail(f"{self._PREFIX}Get{self._REAL_NAME}", st)
             return self._out_val_r[:]
         return super().get_outputs()
 
