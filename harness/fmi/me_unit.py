@@ -247,6 +247,13 @@ class MeUnit(FmuUnit):
         unit's C state), so the fast path can drive it when the port map is plain."""
         return self._in_plain and self._out_plain
 
+    def kernel_error(self, call: str, status: int) -> Exception:
+        """The error for a call the fast path made through the C step (named as in Python)."""
+        names = {"fmi2DoStep": "Model Exchange step",
+                 "fmi2SetReal": f"{self._PREFIX}Set{self._REAL_NAME}",
+                 "fmi2GetReal": f"{self._PREFIX}Get{self._REAL_NAME}"}
+        return self._fail(names.get(call, call), status)
+
     def kernel_handle(self) -> KernelHandle:
         lib = self._lib
         return KernelHandle(ctypes.addressof(self._me), _addr(lib.scmil_me_set_real),
