@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 from fmpy.validation import validate_fmu
 
-from fmus.build import FMI2_ME, FMI3_CS, FMI3_ME, build_fmu, main as build_main
+from fmus.build import FMI2_ME, FMI3_CS, FMI3_ME, build_fmu
+from fmus.build import main as build_main
 from fmus.spec import FmuSpec
 from harness.cosim.system import ConfigError
 from harness.fmi.factory import open_fmu
@@ -245,3 +246,34 @@ def test_scmil_build_variants(tmp_path: Path, capsys: pytest.CaptureFixture) -> 
     assert not (tmp_path / "Steering.fmu").exists()  # the FMI 2.0 FMU the loop uses untouched
     assert build_main(["--out", str(tmp_path), "--only", "Steering", "--me"]) == 1
     assert "no continuous states" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("flags", "what"), [
+    ((False, False, True, 0.0105), "returned early at t = 0.0105 s"),
+    ((False, True, False, 0.011), "asked to terminate the simulation at t = 0.011 s"),
+    ((True, False, False, 0.011), "asked for event handling"),
+])
+def test_fmi3_do_step_flags_are_refused_with_a_clear_message(variants, flags, what) -> None:
+    # The project's FMI 3.0 FMUs never set these flags; a stand-in fmi3DoStep does, so the unit's
+    # handling of a foreign FMU that would is checked (earlyReturnAllowed was false).
+    import harness.fmi as fmi
+
+    unit = fmi.open_fmu(variants["Steering3"], step_size=H)
+    unit.initialize(0.0)
+    for k in range(10):
+        unit.step(k * H, H)
+    real = unit._doStep3
+
+    def do_step(comp, t, h, no_set, *refs):
+        st = real(comp, t, h, no_set, *refs)
+        for ref, value in zip(unit._flags, flags, strict=True):
+            ref.value = value
+        return st
+
+    unit._doStep3 = do_step
+    try:
+        with pytest.raises(FmuError) as e:
+            unit.step(0.01, H)
+        assert what in str(e.value) and "fmi3DoStep from t = 0.01 s" in str(e.value)
+    finally:
+        unit.terminate()
