@@ -277,3 +277,36 @@ def test_fmi3_do_step_flags_are_refused_with_a_clear_message(variants, flags, wh
         assert what in str(e.value) and "fmi3DoStep from t = 0.01 s" in str(e.value)
     finally:
         unit.terminate()
+
+
+@pytest.mark.parametrize(("solver", "kw"), [("rk4", {"internal_step": 0.0005}), ("cvode", {})])
+def test_step_events_after_completed_integrator_steps(variants, solver, kw) -> None:
+    # The project's FMUs never need CompletedIntegratorStep; a stand-in for it (called by the C
+    # step through the same pointer) asks for a step event at its 7th call: the unit must call
+    # it after every fixed sub-step / every CVode return and then run an event iteration there.
+    import ctypes
+
+    unit = open_fmu(variants["VehicleME2"], parameters={"vx0": 20.0}, solver=solver, **kw)
+    unit.initialize(0.0)
+    calls: list[int] = []
+    proto = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_int,
+                             ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_int))
+
+    @proto
+    def completed(comp, no_set, enter, terminate):  # noqa: ANN001 - ctypes callback
+        calls.append(1)
+        enter[0], terminate[0] = int(len(calls) == 7), 0
+        return 0
+
+    unit._me.completed = ctypes.cast(completed, ctypes.c_void_p).value
+    try:
+        for k in range(10):
+            unit.set_inputs([0.01, 0.0])
+            unit.step(k * H, H)
+        sub = 2 if solver == "rk4" else 1  # per 1 ms step: two 0.5 ms sub-steps / one return
+        assert len(calls) == 10 * sub
+        assert unit.events["step"] == 1
+        t_event = [t for t, kind in unit.event_log if kind == "step"]
+        assert t_event == [pytest.approx(7 * H / sub, abs=1e-12)]
+    finally:
+        unit.terminate()
