@@ -310,3 +310,27 @@ def test_step_events_after_completed_integrator_steps(variants, solver, kw) -> N
         assert t_event == [pytest.approx(7 * H / sub, abs=1e-12)]
     finally:
         unit.terminate()
+
+
+def test_fast_path_drives_the_me_car_bit_identically(variants, built_fmus) -> None:
+    # The ME unit's C step has fmi2-shaped entry points, so the master's kernel drives it; the
+    # Python path (fast_path=False) makes the same calls and must give the same numbers.
+    from harness.cosim.master import Master
+    from harness.cosim.recorder import Recorder
+    from harness.scenario import load_scenario
+    from harness.scenario.runner import build_system
+
+    sc = load_scenario("lane_keep_curve")
+    fmus = {**built_fmus, "Vehicle": variants["TpME3"]}
+    runs = []
+    for fast in (True, False):
+        built = build_system(sc, fmus, {"Vehicle": TP_MAP})
+        master = Master(built.system, recorder=Recorder(interval=sc.record_step),
+                        fast_path=fast)
+        rec = master.run(5.0)
+        runs.append((master.fast_steps, rec.as_dict()))
+    (fast_steps, a), (slow_steps, b) = runs
+    assert fast_steps > 1000 and slow_steps == 0
+    for name in a:
+        if name not in ("solve_time", "solve_cpu_time", "step_time"):
+            assert np.array_equal(a[name], b[name]), name
