@@ -312,8 +312,10 @@ class _CVode:
         p, f = unit._PREFIX, unit._f
         unit._check(f"{p}GetNominalsOfContinuousStates", f[f"{p}GetNominalsOfContinuousStates"],
                     unit._comp, self.pabstol, unit.nx)
-        for i in range(unit.nx):
-            self.pabstol[i] = abs(self.pabstol[i]) * unit.tolerance
+        if unit.nx == 0:  # no states: one dummy state for CVode (root finding only)
+            self.pabstol[0], self.py[0] = 1.0, 0.0
+        for i in range(max(1, unit.nx)):
+            self.pabstol[i] = (abs(self.pabstol[i]) or 1.0) * unit.tolerance
         self.mem = sun.CVodeCreate(sun.CV_BDF, self.ctx)
         lib = unit._lib
         self.rhs = sun.CVRhsFn(_addr(lib.scmil_me_rhs))

@@ -113,7 +113,9 @@ static int indicators(MeFmu *m, double t, const double *x, double *z) {
 /* CVRhsFn: a negative return is unrecoverable (CVode stops with CV_RHSFUNC_FAIL). */
 int scmil_me_rhs(double t, void *y, void *ydot, void *user_data) {
     MeFmu *m = (MeFmu *)user_data;
-    return eval(m, t, m->data(y), m->data(ydot));
+    double *dx = m->data(ydot);
+    if (m->nx == 0) dx[0] = 0.0; /* no states: CVode integrates one dummy state (root finding) */
+    return eval(m, t, m->data(y), dx);
 }
 
 /* CVRootFn */
