@@ -225,11 +225,16 @@ def test_each_foreign_car_variant_passes_every_requirement(variants, key, tmp_pa
         assert run["fmus"]["Vehicle"]["path"] == str(variants[key])
 
 
-def test_s1_with_fmi3_plants_gives_the_fmi2_series(variants, tmp_path, built_fmus) -> None:
+def test_s1_with_fmi3_fmus_gives_the_fmi2_series(variants, tmp_path, built_fmus) -> None:
+    # all three FMUs as FMI 3.0 (the controller also has Int32 outputs): the same C core and
+    # model code behind another API, so the series must be the same to the last bit
+    from fmus.build import ensure_built
+
+    controller3 = ensure_built(["SharedController"], variant=FMI3_CS)["SharedController"]
     assert _run(tmp_path / "fmi2", ["overtake_high_risk"]) == 0
     assert _run(tmp_path / "fmi3", ["overtake_high_risk"], "--fmu",
-                f"Vehicle={variants['Vehicle3']}", "--fmu",
-                f"Steering={variants['Steering3']}") == 0
+                f"Vehicle={variants['Vehicle3']}", "--fmu", f"Steering={variants['Steering3']}",
+                "--fmu", f"SharedController={controller3}") == 0
     a, b = (np.genfromtxt(tmp_path / v / "overtake_high_risk" / "timeseries.csv",
                           delimiter=",", names=True) for v in ("fmi2", "fmi3"))
     assert a.dtype.names == b.dtype.names and len(a) == len(b) > 1000
