@@ -59,8 +59,8 @@ EVENT_KINDS = ("initial", "time", "state", "step")
 _CALLS = {1: "SetTime", 2: "SetContinuousStates", 3: "GetDerivatives", 4: "GetEventIndicators",
           5: "CompletedIntegratorStep", 6: "EnterEventMode", 7: "discrete-state update",
           8: "EnterContinuousTimeMode", 9: "GetContinuousStates"}
-_REASONS = {2: "asked to terminate the simulation", 3: "the event iteration did not settle in "
-            "100 discrete-state updates"}
+_REASONS = {2: "asked to terminate the simulation", 3: "the events do not settle (more than 100 "
+            "discrete-state updates in one event, or 100000 segments in one step)"}
 _LOG = 64
 
 _P, _I, _D, _L = ctypes.c_void_p, ctypes.c_int, ctypes.c_double, ctypes.c_long

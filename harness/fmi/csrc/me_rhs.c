@@ -358,13 +358,20 @@ int scmil_me_do_step(MeFmu *m, double t, double h, int no_set_prior) {
     const double t_end = t + h, eps = 1e-12 * (1.0 + fabs(t_end));
     double time = t;
     int first = 1;
+    long segments = 0;
     while (time < t_end - eps) {
+        if (++segments > 100000) { /* events that do not let time advance */
+            m->reason = R_STUCK;
+            m->t_fail = time;
+            return 3;
+        }
         const double t_stop = (m->next_defined && m->next_time < t_end - eps) ? m->next_time : t_end;
         const double span = (first && t_stop == t_end) ? h : t_stop - time;
         first = 0;
-        double reached;
-        int why;
-        if (advance(m, time, t_stop, span, &reached, &why)) return 3;
+        double reached = time;
+        int why = WHY_NONE;
+        /* a time event at the current time (e.g. right after initialization): no integration */
+        if (t_stop - time > eps && advance(m, time, t_stop, span, &reached, &why)) return 3;
         time = reached;
         if (m->next_defined && time >= m->next_time - eps) why = WHY_TIME;
         if (why != WHY_NONE && scmil_me_event(m, time, why, 1)) return 3;
