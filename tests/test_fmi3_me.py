@@ -181,6 +181,24 @@ def test_time_and_state_events_at_their_analytic_times(variants, key, solver, kw
     assert unit.events == {"time": 1, "state": 9, "step": 0}
 
 
+@pytest.mark.parametrize("key", ["BallME2", "BallME3"])
+def test_events_agree_with_fmpys_own_model_exchange_simulation(variants, key) -> None:
+    # a second importer: fmpy.simulate_fmu integrates the same FMU with its CVode loop
+    import fmpy
+
+    res = fmpy.simulate_fmu(str(variants[key]), stop_time=3.0, output_interval=H,
+                            relative_tolerance=1e-9, record_events=True, output=["bounces"])
+    fmpy_bounces = res["time"][np.nonzero(np.diff(res["bounces"]))[0] + 1]
+    unit = open_fmu(variants[key], step_size=H, tolerance=1e-9)
+    unit.initialize(0.0)
+    for k in range(3000):
+        unit.step(k * H, H)
+    ours = [t for t, kind in unit.event_log if kind == "state"]
+    unit.terminate()
+    assert len(ours) == len(fmpy_bounces) == 9
+    assert np.max(np.abs(np.array(ours) - fmpy_bounces)) < 1e-6  # both CVode at rtol 1e-9
+
+
 def test_me_errors_name_the_fmu_the_call_and_the_time(variants: dict[str, Path]) -> None:
     for key, call in (("VehicleME2", "fmi2SetReal"), ("VehicleME3", "fmi3SetFloat64")):
         unit = open_fmu(variants[key], parameters={"vx0": 20.0})
