@@ -26,6 +26,7 @@ from harness.fmi.factory import open_fmu
 from harness.fmi.fmu3_unit import Fmu3Unit
 from harness.fmi.fmu_unit import FmuArchiveError, FmuError, FmuUnit
 from harness.fmi.me_unit import MeUnit
+from harness.fmi.portmap import PortMapError
 
 REPO = Path(__file__).resolve().parents[1]
 TP = REPO / "tests" / "third_party_vehicle"
@@ -58,7 +59,8 @@ def test_every_variant_passes_fmpy_validation(variants: dict[str, Path]) -> None
         assert validate_fmu(str(path)) == [], key
 
 
-def test_factory_picks_the_unit_from_the_model_description(variants: dict[str, Path]) -> None:
+def test_factory_picks_the_unit_from_the_model_description(variants: dict[str, Path],
+                                                           tmp_path: Path) -> None:
     kinds = {"Vehicle": FmuUnit, "Vehicle3": Fmu3Unit, "VehicleME2": MeUnit, "VehicleME3": MeUnit,
              "Tp3": Fmu3Unit, "BallME3": MeUnit}
     for key, cls in kinds.items():
@@ -71,6 +73,12 @@ def test_factory_picks_the_unit_from_the_model_description(variants: dict[str, P
     with pytest.raises(ConfigError, match="solver must be one of"):
         open_fmu(variants["VehicleME2"], solver="dopri")
     assert not Fmu3Unit(variants["Vehicle3"]).kernel_capable()  # the kernel makes FMI 2.0 calls
+    # units come from the FMI 3.0 UnitDefinitions: a map declaring another unit is refused
+    bad = tmp_path / "deg.toml"
+    bad.write_text(TP_MAP.read_text().replace('variable = "steer_angle", unit = "rad"',
+                                              'variable = "steer_angle", unit = "deg"'))
+    with pytest.raises(PortMapError, match="declares 'rad'"):
+        open_fmu(variants["Tp3"], portmap=bad)
 
 
 def _drive(unit, n: int = 2000, inputs=None) -> np.ndarray:

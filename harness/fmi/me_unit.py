@@ -344,7 +344,16 @@ class _CVode:
         ctypes.memmove(self.py, u._arrays["x"], 8 * u.nx)
 
     def free(self) -> None:
+        """Release CVode, its vectors, matrix, linear solver and context (once per run)."""
+        from fmpy.sundials.libraries import sundials_core as core
+
         self.sun.CVodeFree(ctypes.byref(_P(self.mem)))
+        for fn, arg in ((core.SUNLinSolFree, self.LS), (core.SUNMatDestroy, self.A),
+                        (core.N_VDestroy, self.y), (core.N_VDestroy, self.abstol)):
+            fn.argtypes, fn.restype = [_P], None
+            fn(ctypes.cast(arg, _P))
+        core.SUNContext_Free.argtypes = [_P]
+        core.SUNContext_Free(ctypes.byref(self.ctx))
 
 
 def _ok(flag: int, call: str) -> None:
