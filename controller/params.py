@@ -10,7 +10,7 @@ from pathlib import Path
 PARAMS_FILE = Path(__file__).with_name("params.toml")
 
 #: the names each table must hold, in the order they are packed into the parameter vector
-STRUCTURE_KEYS = ("N", "Ts", "Ts_ctrl", "qp_max_iter", "qp_tol")
+STRUCTURE_KEYS = ("N", "Ts", "Ts_ctrl", "Ts_mpc", "qp_max_iter", "qp_tol")
 MODEL_KEYS = ("m", "Iz", "lf", "lr", "Cf", "Cr", "J", "B", "ratio", "trail", "vx_min")
 TUNABLE_KEYS = (
     "controller_enabled", "w_ey", "w_epsi", "w_vy", "w_r", "w_omega", "w_T", "w_dT",
@@ -58,6 +58,7 @@ class Params:
     N: int
     Ts: float
     Ts_ctrl: float
+    Ts_mpc: float
     qp_max_iter: int
     qp_tol: float
     model: dict[str, float]
@@ -99,11 +100,16 @@ def load_params(path: Path | str = PARAMS_FILE) -> Params:
         raise ValueError(f"{path}: [structure] N = {st['N']} must be an integer in [2, 200]")
     if st["qp_max_iter"] != int(st["qp_max_iter"]) or st["qp_max_iter"] < 1:
         raise ValueError(f"{path}: [structure] qp_max_iter must be a positive integer")
-    for k in ("Ts", "Ts_ctrl", "qp_tol"):
+    for k in ("Ts", "Ts_ctrl", "Ts_mpc", "qp_tol"):
         if st[k] <= 0:
             raise ValueError(f"{path}: [structure] {k} = {st[k]} must be > 0")
-    if st["Ts_ctrl"] > st["Ts"]:
-        raise ValueError(f"{path}: [structure] Ts_ctrl = {st['Ts_ctrl']} must be <= Ts")
+    if not st["Ts_ctrl"] <= st["Ts_mpc"] <= st["Ts"]:
+        raise ValueError(f"{path}: [structure] Ts_ctrl = {st['Ts_ctrl']}, Ts_mpc = "
+                         f"{st['Ts_mpc']}: need Ts_ctrl <= Ts_mpc <= Ts")
+    n_inner = st["Ts_mpc"] / st["Ts_ctrl"]
+    if abs(n_inner - round(n_inner)) > 1e-9 * n_inner:
+        raise ValueError(f"{path}: [structure] Ts_mpc = {st['Ts_mpc']} must be a whole multiple "
+                         f"of Ts_ctrl = {st['Ts_ctrl']}")
     for k, v in model.items():
         _check_bounds(path, "model", k, v)
     for k, v in tun.items():
@@ -111,6 +117,6 @@ def load_params(path: Path | str = PARAMS_FILE) -> Params:
     if tun["controller_enabled"] not in (0.0, 1.0):
         raise ValueError(f"{path}: [tunable] controller_enabled must be 0 or 1")
     return Params(
-        N=int(st["N"]), Ts=st["Ts"], Ts_ctrl=st["Ts_ctrl"], qp_max_iter=int(st["qp_max_iter"]),
-        qp_tol=st["qp_tol"], model=model, tunable=tun, source=path,
+        N=int(st["N"]), Ts=st["Ts"], Ts_ctrl=st["Ts_ctrl"], Ts_mpc=st["Ts_mpc"],
+        qp_max_iter=int(st["qp_max_iter"]), qp_tol=st["qp_tol"], model=model, tunable=tun, source=path,
     )

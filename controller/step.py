@@ -14,6 +14,12 @@ One step at time t with period dt (= the FMU's communication step h):
 
 ``init(u, p)`` gives the outputs and state at t0 (arbitration only, zero torques).
 
+The MPC (pre, qp, post) runs every ``Ts_mpc``; between MPC steps, at every communication step
+(``Ts_ctrl``, 1 kHz), ``loha(u, p, y)`` closes the LoHA spring on the fresh wheel angle and rate:
+it recomputes ``T_loha`` and ``T_assist`` from the held LoHA, LoSA, T_mpc and theta_ref of the
+last MPC step's outputs ``y`` (the haptic loop of a force-feedback wheel runs at >= 1 kHz; at the
+MPC rate its one step of delay made the column ring).
+
 Vector layouts are fixed here (input_names, OUTPUT_NAMES, StateLayout) and shared with the C
 wrapper through the generated header ``controller_layout.h``.
 """
@@ -66,6 +72,7 @@ class StateLayout:
 class ControllerFunctions:
     params: Params
     init: ca.Function
+    loha: ca.Function
     pre: ca.Function
     qp: ca.Function
     post: ca.Function
@@ -117,6 +124,12 @@ def build(
     kap = [U_in["kappa"]] + [U_in[f"kappa_preview_{k}"] for k in range(1, N + 1)]
     kbar = [0.5 * (kap[k] + kap[k + 1]) for k in range(N)]  # curvature averaged over interval k
     H, g0, theta_d = _condense(params, P, U_in, S["T_prev"], Ad, Bd, v, kbar)
+    # The spring's reference must not carry the wheel's own rate: predicted from the measured
+    # omega, theta_ref - theta ~ +0.034 s * omega (at 22 m/s), i.e. K_max * 0.034 = 0.7 N m s/rad
+    # of NEGATIVE damping at LoHA = 1, more than the column's B. theta_ref is therefore the
+    # automation's angle for the wheel starting at rest from its current angle (omega = 0 in
+    # the prediction and in the automation's plan); damping is the B_eq term's job.
+    theta_d = ca.substitute(theta_d, U_in["omega"], ca.SX(0))
     # rate rows: T_0 - T_prev (over dt) and T_k - T_{k-1} (over Ts)
     Arate = rate_matrix(N)
     r0 = P["dT_max"] * dt
@@ -188,7 +201,18 @@ def build(
     y0 = ca.vertcat(0, loha0, losa0, 0, 0, U_in["theta"], STATUS_OK, 0)
     s0 = ca.vertcat(ca.DM.zeros(N), 0, losa0, U_in["e_y"], 0, 0)
     init = ca.Function("scmil_ctrl_init", [u, p], [y0, s0], ["u", "p"], ["y", "s"])
-    return ControllerFunctions(params, init, pre, qp, post, 1)
+
+    # ---------------- loha: the inner haptic loop between MPC steps ----------------
+    y_in = ca.SX.sym("y", len(OUTPUT_NAMES))
+    Y = {n: y_in[i] for i, n in enumerate(OUTPUT_NAMES)}
+    T_loha_i = ca.if_else(on, _loha_torque(P, Y["LoHA"], Y["theta_ref"], U_in["theta"],
+                                           U_in["omega"]), 0)
+    y_i = ca.vertcat(*[
+        {"T_loha": T_loha_i,
+         "T_assist": _sat(Y["LoSA"] * Y["T_mpc"] + T_loha_i, P["T_max"])}.get(n, Y[n])
+        for n in OUTPUT_NAMES])
+    loha_fn = ca.Function("scmil_ctrl_loha", [u, p, y_in], [y_i], ["u", "p", "y_prev"], ["y"])
+    return ControllerFunctions(params, init, loha_fn, pre, qp, post, 1)
 
 
 #: rows of the cost outputs y = [e_y, e_psi, vy, r - v*kappa, omega] in the state vector

@@ -22,6 +22,8 @@ Series = Mapping[str, np.ndarray]
 
 #: a MPC status different from this means the solve failed (controller FMU contract)
 MPC_OK = 0.0
+#: N m, driver torque counted as a high effort by ``t_driver_above_4_duration``
+DRIVER_EFFORT_HIGH = 4.0
 
 
 def _edge(
@@ -102,6 +104,51 @@ def _max_rise(x: np.ndarray) -> float:
     return float(np.max(x - np.minimum.accumulate(x)))
 
 
+def half_wave_peaks(x: np.ndarray) -> np.ndarray:
+    """Peak |x| of each half-wave (a run of samples of one sign; zeros end a run)."""
+    sign = np.sign(x)
+    peaks: list[float] = []
+    cur, run_sign = 0.0, 0.0
+    for v, sg in zip(np.abs(x), sign, strict=True):
+        if sg != run_sign:
+            if run_sign != 0.0:
+                peaks.append(cur)
+            cur, run_sign = 0.0, sg
+        cur = max(cur, float(v)) if sg != 0.0 else 0.0
+    if run_sign != 0.0:
+        peaks.append(cur)
+    return np.asarray(peaks, dtype=float)
+
+
+def damping_ratio(x: np.ndarray, significant: float = 0.2) -> float:
+    """Damping ratio of an oscillation from the logarithmic decrement of successive peaks.
+
+    Successive half-wave peaks of a damped oscillation ``exp(-zeta wn t) sin(wd t)`` are half a
+    period apart, so their ratio is ``exp(-delta)`` with ``delta = pi zeta / sqrt(1 - zeta^2)``,
+    i.e. ``zeta = delta / sqrt(pi^2 + delta^2)``. From the largest half-wave on, every pair whose
+    first peak is at least ``significant`` times the largest counts and the smallest zeta is
+    returned (the least damped swing). A signal that does not swing back after its largest peak
+    (no later half-wave of the other sign) is aperiodic: 1.0. NaN for an empty signal.
+    """
+    peaks = half_wave_peaks(np.asarray(x, dtype=float))
+    if len(peaks) == 0 or not np.isfinite(peaks).all():
+        return math.nan
+    i0 = int(np.argmax(peaks))
+    a_max = peaks[i0]
+    if a_max == 0.0 or i0 == len(peaks) - 1:
+        return 1.0
+    best = 1.0
+    for a, b in zip(peaks[i0:-1], peaks[i0 + 1:], strict=True):
+        if a < significant * a_max:
+            break
+        if b <= 0.0:
+            continue
+        delta = math.log(a / b)
+        zeta = delta / math.hypot(math.pi, delta) if delta > 0 else 0.0
+        best = min(best, zeta)
+    return best
+
+
 def _absmax(s: Series, name: str, m: np.ndarray) -> float:
     return float(np.max(np.abs(s[name][m]))) if name in s and m.any() else math.nan
 
@@ -128,6 +175,9 @@ def compute_metrics(
     out["window_start"] = t0
     out["t_assist_abs_max"] = _absmax(s, "T_assist", m)
     out["t_driver_abs_max"] = _absmax(s, "T_driver", m)
+    if "T_driver" in s and m.any():  # S2's "5 N m in a short period"
+        big = np.abs(s["T_driver"][m]) > DRIVER_EFFORT_HIGH
+        out["t_driver_above_4_duration"] = float(np.sum(_durations(tw)[big]))
     out["ay_abs_max"] = _absmax(s, "ay", m)
     out["e_y_abs_max"] = _absmax(s, "e_y", m)
     if "e_y" in s and m.any():
@@ -185,6 +235,27 @@ def compute_metrics(
             out["loha_rise_time"] = float(t[hit[0]] - ti) if len(hit) else math.inf
     if "mpc_status" in s and m.any():
         out["mpc_failed_steps"] = float(np.count_nonzero(s["mpc_status"][m] != MPC_OK))
+    if "solve_time" in s and m.any():
+        out["solve_time_max"] = float(np.max(s["solve_time"][m]))
+    out.update(_hands_off(s, t, ev["t_release"]))
+    return out
+
+
+def _hands_off(s: Series, t: np.ndarray, t_release: float) -> dict[str, float]:
+    """The wheel after the driver lets go (``released`` = 1 until the grip is back):
+    ``omega_abs_max_released`` and ``omega_damping_released`` (see :func:`damping_ratio`)."""
+    out = {"omega_abs_max_released": math.nan, "omega_damping_released": math.nan,
+           "loha_at_release": math.nan}
+    if math.isnan(t_release) or "omega" not in s or "released" not in s:
+        return out
+    r = (t >= t_release) & (s["released"] > 0.5)
+    if not r.any():
+        return out
+    w = np.asarray(s["omega"], dtype=float)[r]
+    if "LoHA" in s:
+        out["loha_at_release"] = float(s["LoHA"][int(np.argmax(r))])
+    out["omega_abs_max_released"] = float(np.max(np.abs(w)))
+    out["omega_damping_released"] = damping_ratio(w)
     return out
 
 

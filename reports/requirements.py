@@ -20,8 +20,8 @@ from harness.errors import UserError
 DEFAULT_CATALOGUE = Path(__file__).with_name("requirements.toml")
 
 OPS = ("<=", ">=", "<", ">", "between")
-_REQUIRED_KEYS = ("id", "scenario", "text", "metric", "op", "limit")
-_KNOWN_KEYS = set(_REQUIRED_KEYS) | {"unit"}
+_REQUIRED_KEYS = ("id", "scenario", "text", "metric", "op", "limit", "source")
+_KNOWN_KEYS = set(_REQUIRED_KEYS) | {"unit", "paper", "paper_note"}
 _OP_TEXT = {"<=": "≤", ">=": "≥", "<": "<", ">": ">"}
 
 
@@ -48,6 +48,17 @@ class Requirement:
     op: str
     limit: Limit
     unit: str = ""
+    #: where the criterion comes from: the paper's section / figure, or "project"
+    source: str = "project"
+    #: the value the paper reports (in ``unit``), when it reports a number
+    paper: float | None = None
+    #: the paper's claim in words, when it gives no number (e.g. "< 1.5 ms")
+    paper_note: str = ""
+
+    @property
+    def from_paper(self) -> bool:
+        """True when the paper reports a value or a claim this requirement reproduces."""
+        return self.paper is not None or bool(self.paper_note)
 
     def check(self, value: float) -> bool:
         """True when ``value`` meets the requirement (NaN never does)."""
@@ -153,9 +164,9 @@ def _parse_requirement(entry: Any, index: int, path: Path) -> Requirement:
     unknown = sorted(set(entry) - _KNOWN_KEYS)
     if unknown:
         raise CatalogueError(f"{label}: unknown key(s) {', '.join(map(repr, unknown))}")
-    for key in ("id", "scenario", "text", "metric", "unit"):
-        if key in entry and (not isinstance(entry[key], str) or (key != "unit" and
-                                                                  not entry[key].strip())):
+    for key in ("id", "scenario", "text", "metric", "unit", "source", "paper_note"):
+        if key in entry and (not isinstance(entry[key], str) or (
+                key not in ("unit", "paper_note") and not entry[key].strip())):
             raise CatalogueError(f"{label}: key {key!r} must be a non-empty string")
     op = entry["op"]
     if op not in OPS:
@@ -172,8 +183,19 @@ def _parse_requirement(entry: Any, index: int, path: Path) -> Requirement:
         limit = _number(raw, f"{label}: key 'limit'")
         if not math.isfinite(limit):
             raise CatalogueError(f"{label}: key 'limit' must be finite")
-    return Requirement(id=entry["id"], scenario=entry["scenario"], text=entry["text"],
-                       metric=entry["metric"], op=op, limit=limit, unit=entry.get("unit", ""))
+    paper = None
+    if "paper" in entry:
+        paper = _number(entry["paper"], f"{label}: key 'paper'")
+        if not math.isfinite(paper):
+            raise CatalogueError(f"{label}: key 'paper' must be finite")
+    req = Requirement(id=entry["id"], scenario=entry["scenario"], text=entry["text"],
+                      metric=entry["metric"], op=op, limit=limit, unit=entry.get("unit", ""),
+                      source=entry["source"], paper=paper,
+                      paper_note=entry.get("paper_note", ""))
+    if paper is not None and not req.check(paper):
+        raise CatalogueError(f"{label}: key 'paper': the paper's value {_fmt(paper)} is outside "
+                             f"the acceptance band ({req.limit_text()})")
+    return req
 
 
 def load_catalogue(path: str | Path | None = None) -> dict[str, Requirement]:

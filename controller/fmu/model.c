@@ -1,11 +1,13 @@
 /*
  * model.c -- SharedController: the scmil_model.h contract around the CasADi-generated step.
  *
- * One doStep(t, h) = one controller step with period h (the harness calls it every
- * communication step, Ts_ctrl): sample the inputs at t, run
+ * One doStep(t, h) samples the inputs at t. The first step, and every step at which at least
+ * Ts_mpc has passed since the last MPC step, is an MPC step with period max(Ts_mpc, h):
  *     scmil_ctrl_pre  (QP data, warm start)   -> scmil_ctrl_qp (qrqp)   -> scmil_ctrl_post
- * and publish the outputs, which then hold over the next step (the controller has no direct
- * feedthrough: its outputs at t + h come from the inputs at t). controller/reference.py does
+ * Every other step (the 1 kHz haptic loop) is scmil_ctrl_loha: T_loha and T_assist again from
+ * the fresh theta, omega with the held LoHA, LoSA, T_mpc, theta_ref. The outputs then hold over
+ * the next step (no direct feedthrough: outputs at t + h come from the inputs at t);
+ * mpc_iterations, solve_time, solve_cpu_time and step_time describe the last MPC step. controller/reference.py does
  * exactly the same from Python. All memory lives in the instance state (no malloc, no globals
  * except the thread-local qrqp iteration count inserted by controller/codegen.py).
  */
@@ -32,6 +34,8 @@ typedef struct {
     double h[CTRL_N * CTRL_N], g[CTRL_N], lba[CTRL_N], uba[CTRL_N], lbx[CTRL_N], ubx[CTRL_N];
     double x0[CTRL_N], aux[CTRL_NAUX];
     double U[CTRL_N], cost, lam_a[CTRL_N], lam_x[CTRL_N], qp_ok;
+    double y_prev[CTRL_NY];
+    double since_mpc; /* s since the last MPC step (HUGE_VAL: none yet) */
     /* CasADi workspace */
     const casadi_real *arg[CTRL_SZ_ARG];
     casadi_real *res[CTRL_SZ_RES];
@@ -81,6 +85,7 @@ int scmil_model_initialize(ScmilContext *ctx, double t0) {
         return 1;
     }
     publish(ctx, st);
+    st->since_mpc = HUGE_VAL;
     ctx->v[VR_mpc_iterations] = 0;
     ctx->v[VR_solve_time] = 0;
     ctx->v[VR_solve_cpu_time] = 0;
@@ -102,9 +107,22 @@ int scmil_model_do_step(ScmilContext *ctx, double t, double h) {
                         "step Ts = %g s; call it at the controller period", h, t, CTRL_TS);
         return 1;
     }
-    t_start = now_s();
     gather(ctx, st);
-    st->dt = h;
+    if (st->since_mpc < CTRL_TS_MPC * (1.0 - 1e-9)) {
+        /* loha(u, p, y) -> y: the inner haptic loop on the fresh wheel angle and rate */
+        memcpy(st->y_prev, st->y, sizeof st->y);
+        st->arg[0] = st->u; st->arg[1] = st->p; st->arg[2] = st->y_prev;
+        st->res[0] = st->y;
+        if (scmil_ctrl_loha(st->arg, st->res, st->iw, st->w, 0) != 0) {
+            scmil_log_error(ctx, "SharedController: generated loha function failed at t = %g", t);
+            return 1;
+        }
+        publish(ctx, st);
+        st->since_mpc += h;
+        return 0;
+    }
+    t_start = now_s();
+    st->dt = h > CTRL_TS_MPC ? h : CTRL_TS_MPC;
 
     /* pre(u, dt, p, s) -> h, g, lba, uba, lbx, ubx, x0, aux */
     st->arg[0] = st->u; st->arg[1] = &st->dt; st->arg[2] = st->p; st->arg[3] = st->s;
@@ -139,6 +157,7 @@ int scmil_model_do_step(ScmilContext *ctx, double t, double h) {
     }
     memcpy(st->s, st->s_next, sizeof st->s);
     publish(ctx, st);
+    st->since_mpc = h;
     ctx->v[VR_mpc_iterations] = (double)scmil_ctrl_qp_iterations;
     ctx->v[VR_solve_time] = t_qp1 - t_qp0;
     ctx->v[VR_solve_cpu_time] = c_qp1 - c_qp0;

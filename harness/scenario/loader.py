@@ -107,7 +107,7 @@ class Scenario:
 
 #: communication steps a scenario may set ([rates] table), s, and their defaults
 DEFAULT_RATES = {
-    "controller": 0.01,
+    "controller": 0.001,
     "driver": 0.01,
     "road": 0.01,
     "traffic": 0.01,
@@ -365,7 +365,7 @@ def _driver(c: _Ctx, d: dict[str, Any], vehicles: set[str], ego_length: float) -
     for i, ev in enumerate(raw):
         w = f"driver.event[{i + 1}]"
         c.table(ev, w, {"action", "at_time", "at_gap", "passed_margin", "vehicle"}, {"action"})
-        action = c.string(ev, "action", w, choices=("lane_change", "return"))
+        action = c.string(ev, "action", w, choices=("lane_change", "return", "release"))
         triggers = [k for k in ("at_time", "at_gap", "passed_margin") if k in ev]
         if len(triggers) != 1:
             raise c.err(
@@ -384,6 +384,8 @@ def _driver(c: _Ctx, d: dict[str, Any], vehicles: set[str], ego_length: float) -
                 )
         elif "vehicle" in ev:
             raise c.err(f"{w}.vehicle", "only used with at_gap or passed_margin")
+        if action == "release" and triggers[0] != "at_time":
+            raise c.err(f"{w}.{triggers[0]}", "a 'release' is triggered at_time only")
         if triggers[0] == "passed_margin" and action != "return":
             raise c.err(f"{w}.passed_margin", "only a 'return' can wait for a vehicle passed")
         events.append(

@@ -26,7 +26,8 @@ Three layers, from slow to fast:
    (~1.7 N·m at 0.7 m/s²) would hold the wheel well short of the driver's aim with any
    plausible arm stiffness.
 
-**Release**: while intending a lane change, if the assist torque opposes the driver
+**Release**: at a ``release`` event (hands off at a time, e.g. during lane keeping), or while
+intending a lane change, if the assist torque opposes the driver
 (``T_assist * T_driver < 0``) with ``|T_assist| >= release_torque`` for ``release_time``
 seconds, the driver lets go: ``released`` = 1, the hands come off (the grip ramps to 0 over
 ``letgo_time``, so ``T_driver`` -> 0), the lane
@@ -49,7 +50,7 @@ class DriverEvent:
     ``vehicle`` <= value, m) or ``passed_margin`` (ego rear ahead of ``vehicle``'s front by
     at least the margin, m)."""
 
-    action: str  # "lane_change" | "return"
+    action: str  # "lane_change" | "return" | "release"
     at_time: float | None = None
     at_gap: float | None = None
     passed_margin: float | None = None
@@ -224,6 +225,15 @@ class DriverUnit(PythonUnit):
         assert ev.passed_margin is not None
         return -ds - half >= ev.passed_margin
 
+    def _let_go(self, t1: float) -> None:
+        """Hands off at ``t1``: the overtaking (if any) is abandoned, pending events dropped."""
+        self._released = 1.0
+        self._t_release = t1
+        self._intention = 0.0
+        self._next_event = len(self.p.events)
+        self._start_move(t1, self.road.lane_center(0))
+        self._d_from = self._d_to  # after letting go, aim straight at the ego lane
+
     def step(self, t: float, h: float) -> None:
         p, u = self.p, self.u
         t1 = t + h
@@ -241,6 +251,8 @@ class DriverUnit(PythonUnit):
                 if ev.action == "lane_change":
                     self._intention = 1.0
                     self._start_move(t1, self.road.lane_center(1))
+                elif ev.action == "release":
+                    self._let_go(t1)
                 else:
                     self._intention = 0.0
                     self._start_move(t1, self.road.lane_center(0))
@@ -252,12 +264,7 @@ class DriverUnit(PythonUnit):
             else:
                 self._oppose = 0.0
             if self._oppose >= p.release_time - 1e-9:
-                self._released = 1.0
-                self._t_release = t1
-                self._intention = 0.0
-                self._next_event = len(events)  # the overtaking is abandoned
-                self._start_move(t1, self.road.lane_center(0))
-                self._d_from = self._d_to  # after letting go, aim straight at the ego lane
+                self._let_go(t1)
         # grip: off while released and holding, then ramp back on
         if self._released > 0.5:
             since = t1 - self._t_release
