@@ -18,7 +18,8 @@ setup-test: $(BIN)/python
 
 # main job: build the FMUs, run the paper's scenarios (S1-S3, the manual baseline of S2, lane keeping),
 # then write the V&V report even when a requirement failed; the exit status is the run's.
-SCENARIOS := overtake_high_risk overtake_low_risk overtake_return overtake_low_risk_manual lane_keep_curve
+SCENARIOS := overtake_high_risk overtake_low_risk overtake_return overtake_low_risk_manual lane_keep_curve \
+             hands_off_lane_keep
 run: setup
 	$(BIN)/scmil build
 	status=0; $(BIN)/scmil run $(SCENARIOS) --out $(OUT) || status=$$?; \

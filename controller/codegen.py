@@ -75,6 +75,7 @@ _PARAM_INFO = {
     "T_max": ("N.m", "torque bound of the MPC and saturation of T_assist"),
     "dT_max": ("N.m/s", "torque-rate bound of the MPC"),
     "K_max": ("N.m/rad", "LoHA stiffness at LoHA = 1"),
+    "B_loha": ("N.m.s/rad", "LoHA haptic damping at LoHA = 1 (scaled by LoHA)"),
     "losa_rate_down": ("1/s", "max LoSA decrease rate"),
     "losa_rate_up": ("1/s", "max LoSA increase rate"),
     "dey_tau": ("s", "filter time constant of de_y/dt"),

@@ -14,7 +14,7 @@ STRUCTURE_KEYS = ("N", "Ts", "Ts_ctrl", "Ts_mpc", "qp_max_iter", "qp_tol")
 MODEL_KEYS = ("m", "Iz", "lf", "lr", "Cf", "Cr", "J", "B", "ratio", "trail", "vx_min")
 TUNABLE_KEYS = (
     "controller_enabled", "w_ey", "w_epsi", "w_vy", "w_r", "w_omega", "w_T", "w_dT",
-    "T_max", "dT_max", "K_max", "losa_rate_down", "losa_rate_up", "dey_tau",
+    "T_max", "dT_max", "K_max", "B_loha", "losa_rate_down", "losa_rate_up", "dey_tau",
     "fallback_hold", "fallback_ramp",
 )
 #: Tunables that may be zero; every other tunable and every [model] value must be > 0. The one
@@ -26,7 +26,7 @@ TUNABLE_KEYS = (
 #: failure must end at zero torque, not hold a stale one).
 MAY_BE_ZERO = frozenset({
     "controller_enabled", "w_ey", "w_epsi", "w_vy", "w_r", "w_omega", "w_T", "w_dT", "K_max",
-    "dT_max", "losa_rate_down", "losa_rate_up", "dey_tau", "fallback_hold",
+    "B_loha", "dT_max", "losa_rate_down", "losa_rate_up", "dey_tau", "fallback_hold",
 })
 #: smallest accepted value of a parameter that must be > 0 (FMI min bounds are inclusive)
 POSITIVE_MIN = 1e-9
@@ -118,5 +118,6 @@ def load_params(path: Path | str = PARAMS_FILE) -> Params:
         raise ValueError(f"{path}: [tunable] controller_enabled must be 0 or 1")
     return Params(
         N=int(st["N"]), Ts=st["Ts"], Ts_ctrl=st["Ts_ctrl"], Ts_mpc=st["Ts_mpc"],
-        qp_max_iter=int(st["qp_max_iter"]), qp_tol=st["qp_tol"], model=model, tunable=tun, source=path,
+        qp_max_iter=int(st["qp_max_iter"]), qp_tol=st["qp_tol"], model=model, tunable=tun,
+        source=path,
     )

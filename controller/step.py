@@ -315,8 +315,10 @@ def loha_stiffness_reference(P: dict) -> ca.SX:
 
 
 def _loha_torque(P: dict, loha, theta_ref, theta, omega):
-    """Paper eq. (1): K_LoHA (theta_ref - theta) - (B_eq - B) omega, B_eq = B sqrt((K+K_LoHA)/K)."""
+    """Paper eq. (1): K_LoHA (theta_ref - theta) - (B_eq - B) omega, B_eq = B sqrt((K+K_LoHA)/K),
+    plus the haptic damping LoHA * B_loha * omega (see params.toml: the paper's rule keeps the
+    passive column's damping ratio, ~0.17 hands off, which lets a released wheel ring)."""
     K = loha_stiffness_reference(P)
     K_loha = loha * P["K_max"]
     B_eq = P["B"] * ca.sqrt((K + K_loha) / K)
-    return K_loha * (theta_ref - theta) - (B_eq - P["B"]) * omega
+    return K_loha * (theta_ref - theta) - (B_eq - P["B"] + loha * P["B_loha"]) * omega

@@ -109,9 +109,10 @@ _ENV = jinja2.Environment(
 
 def render_html(title: str, sections: list[Section], subtitle: str = "",
                 extra: Section | None = None, generated: str | None = None,
-                words: tuple[str, str] = ("section", "check")) -> str:
+                words: tuple[str, str] = ("section", "check"), prelude: str = "") -> str:
     """The whole report as one HTML string; ``words`` name what sections and rows are
-    (("scenario", "requirement") in the V&V report)."""
+    (("scenario", "requirement") in the V&V report); ``prelude`` is an HTML fragment shown
+    after the index (the V&V report's reproduction-of-the-paper table)."""
     counts = {s: sum(sec.counts[s] for sec in sections) for s in STATUSES}
     return _ENV.get_template("report.html.j2").render(
         title=title,
@@ -122,6 +123,7 @@ def render_html(title: str, sections: list[Section], subtitle: str = "",
         status=overall_status(sections),
         counts=counts,
         words=words,
+        prelude=prelude,
     )
 
 

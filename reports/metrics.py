@@ -235,8 +235,9 @@ def compute_metrics(
             out["loha_rise_time"] = float(t[hit[0]] - ti) if len(hit) else math.inf
     if "mpc_status" in s and m.any():
         out["mpc_failed_steps"] = float(np.count_nonzero(s["mpc_status"][m] != MPC_OK))
-    if "solve_time" in s and m.any():
-        out["solve_time_max"] = float(np.max(s["solve_time"][m]))
+    for name in ("solve_time", "solve_cpu_time"):  # wall / thread CPU time of the QP solves
+        if name in s and m.any():
+            out[f"{name}_max"] = float(np.max(s[name][m]))
     out.update(_hands_off(s, t, ev["t_release"]))
     return out
 

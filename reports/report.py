@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.errors import cli_message
+from reports import reproduction
 from reports.figures import LANE_WIDTH, plot_birds_eye, plot_figure4
 from reports.html import Image, Row, Section, flatten, render_html, write_html
 from reports.junit import Case, Suite, write_junit
@@ -209,8 +210,9 @@ def write_report(results_dir: str | Path, out_dir: str | Path | None = None,
     with tempfile.TemporaryDirectory(prefix="scmil-report-") as tmp:
         sections = [scenario_section(r, Path(tmp)) for r in results]
     uncovered = uncovered_section(results, cat)
+    repro = reproduction.html(reproduction.rows(cat, {r.stem: r.metrics for r in results}))
     html = render_html("scmil V&V report", sections, subtitle=f"results {results_dir}",
-                       extra=uncovered, words=("scenario", "requirement"))
+                       extra=uncovered, words=("scenario", "requirement"), prelude=repro)
     out.mkdir(parents=True, exist_ok=True)
     paths = {
         "html": write_html(out / "report.html", html),
