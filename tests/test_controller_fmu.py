@@ -17,6 +17,8 @@ from controller.reference import ControllerReference
 
 P = load_params()
 DT = P.Ts_ctrl
+#: communication steps per MPC step (the LoHA loop runs at every one, the MPC at every K-th)
+K = round(P.Ts_mpc / P.Ts_ctrl)
 REAL_OUT = ("T_assist", "LoHA", "LoSA", "T_mpc", "T_loha", "theta_ref", "de_y_dt")
 
 
@@ -170,7 +172,7 @@ def _assert_bit_identical(rows) -> None:
 
 def test_fmu_equals_python_reference(fmu_path) -> None:
     # a stiff MPC (small w_T) from 5 s on, so that the bounds become active in the return
-    rows = _run(fmu_path, 1000, {500: {"w_T": 0.002}})
+    rows = _run(fmu_path, 1000 * K, {500 * K: {"w_T": 0.002}})
     _assert_bit_identical(rows)
     for yf, yr in rows:
         assert yf["mpc_status"] == yr["mpc_status"]
@@ -182,21 +184,24 @@ def test_fmu_equals_python_reference(fmu_path) -> None:
     assert max(abs(yr["T_assist"]) for _, yr in rows) > 5.0
     assert max(yr["mpc_iterations"] for _, yr in rows) >= 2
     assert all(yf["solve_time"] > 0 and yf["step_time"] >= yf["solve_time"] for yf, _ in rows[1:])
+    # between MPC steps the LoHA loop re-evaluates T_loha on the fresh wheel angle and rate
+    inner = [k for k in range(2, len(rows)) if (k - 1) % K and rows[k][1]["LoHA"] > 0.5]
+    assert inner and any(rows[k][1]["T_loha"] != rows[k - 1][1]["T_loha"] for k in inner)
 
 
 def test_forced_failure_and_recovery_in_fmu(fmu_path) -> None:
     """Retune T_max below |T_prev| with dT_max = 0: infeasible QP -> fallback, then recover."""
-    retune = {300: {"dT_max": 0.0, "T_max": 0.05}, 400: {"dT_max": 60.0, "T_max": 15.0}}
-    rows = _run(fmu_path, 450, retune)
+    retune = {300 * K: {"dT_max": 0.0, "T_max": 0.05}, 400 * K: {"dT_max": 60.0, "T_max": 15.0}}
+    rows = _run(fmu_path, 450 * K, retune)
     status = np.array([yf["mpc_status"] for yf, _ in rows])
-    assert np.all(status[1:301] == 0)
-    assert np.any(status[301:401] != 0)
+    assert np.all(status[1:300 * K + 1] == 0)
+    assert np.any(status[300 * K + 1:400 * K + 1] != 0)
     assert status[-1] == 0
     _assert_bit_identical(rows)
     for yf, yr in rows:
         assert all(math.isfinite(v) for v in yf.values())
         assert yf["mpc_status"] == yr["mpc_status"]
-    assert all(abs(yf["T_assist"]) <= 0.05 + 1e-12 for yf, _ in rows[301:401])
+    assert all(abs(yf["T_assist"]) <= 0.05 + 1e-12 for yf, _ in rows[300 * K + 1:400 * K + 1])
 
 
 def test_disabled_controller_and_bad_step(fmu_path) -> None:
@@ -245,6 +250,6 @@ def test_runs_in_a_generic_importer(fmu_path) -> None:
     signals = np.array(rows, dtype=[("time", float)] + [(n, float) for n in names])
     res = fmpy.simulate_fmu(str(fmu_path), stop_time=3.0, output_interval=DT, input=signals,
                             output=["T_assist", "LoSA", "mpc_status"])
-    assert len(res) == 301
+    assert len(res) == round(3.0 / DT) + 1
     assert np.all(np.isfinite(res["T_assist"])) and np.all(res["mpc_status"] == 0)
     assert np.abs(res["T_assist"]).max() > 0.1 and np.abs(res["T_assist"]).max() <= 15.0

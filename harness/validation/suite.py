@@ -33,6 +33,7 @@ from harness.validation.controller import check_controller
 from harness.validation.convergence import check_convergence
 from harness.validation.determinism import check_determinism
 from harness.validation.environment import check_environment
+from harness.validation.loha_margins import check_loha_margins
 from harness.validation.plants import check_plants
 from reports.html import Section, render_html, write_html
 from reports.junit import Case, Suite, write_junit
@@ -65,6 +66,7 @@ def run_checks(scenario: Path | None = DETERMINISM_SCENARIO, duration: float | N
             ("controller vs reference", lambda: check_controller(paths, workdir)),
             ("determinism", lambda: check_determinism(paths, scenario, duration)),
             ("convergence", lambda: check_convergence(paths, workdir, scenario, duration)),
+            ("LoHA loop margins", check_loha_margins),
         ]
         for title, fn in steps:
             t0 = time.perf_counter()
