@@ -104,48 +104,54 @@ def _max_rise(x: np.ndarray) -> float:
     return float(np.max(x - np.minimum.accumulate(x)))
 
 
-def half_wave_peaks(x: np.ndarray) -> np.ndarray:
-    """Peak |x| of each half-wave (a run of samples of one sign; zeros end a run)."""
+def half_waves(t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Peak |x| and duration of each half-wave (a run of samples of one sign; zeros end a run)."""
     sign = np.sign(x)
     peaks: list[float] = []
-    cur, run_sign = 0.0, 0.0
-    for v, sg in zip(np.abs(x), sign, strict=True):
+    spans: list[float] = []
+    cur, run_sign, t_start = 0.0, 0.0, float(t[0]) if len(t) else 0.0
+    for ti, v, sg in zip(t, np.abs(x), sign, strict=True):
         if sg != run_sign:
             if run_sign != 0.0:
                 peaks.append(cur)
-            cur, run_sign = 0.0, sg
+                spans.append(float(ti) - t_start)
+            cur, run_sign, t_start = 0.0, sg, float(ti)
         cur = max(cur, float(v)) if sg != 0.0 else 0.0
     if run_sign != 0.0:
         peaks.append(cur)
-    return np.asarray(peaks, dtype=float)
+        spans.append(float(t[-1]) - t_start)
+    return np.asarray(peaks, dtype=float), np.asarray(spans, dtype=float)
 
 
-def damping_ratio(x: np.ndarray, significant: float = 0.2) -> float:
+#: s, longest half-period counted as an oscillation of the wheel (1 Hz): the column's own modes
+#: are at 3-6 Hz; a slower "half-wave" is the wheel unwinding as the car returns to its lane
+MAX_HALF_PERIOD = 0.5
+
+
+def damping_ratio(t: np.ndarray, x: np.ndarray, significant: float = 0.2,
+                  max_half_period: float = MAX_HALF_PERIOD) -> float:
     """Damping ratio of an oscillation from the logarithmic decrement of successive peaks.
 
     Successive half-wave peaks of a damped oscillation ``exp(-zeta wn t) sin(wd t)`` are half a
     period apart, so their ratio is ``exp(-delta)`` with ``delta = pi zeta / sqrt(1 - zeta^2)``,
     i.e. ``zeta = delta / sqrt(pi^2 + delta^2)``. From the largest half-wave on, every pair whose
     first peak is at least ``significant`` times the largest counts and the smallest zeta is
-    returned (the least damped swing). A signal that does not swing back after its largest peak
-    (no later half-wave of the other sign) is aperiodic: 1.0. NaN for an empty signal.
+    returned (the least damped swing). The oscillation ends at the first half-wave longer than
+    ``max_half_period`` (slower than the wheel's modes) or at the end of the signal; if it ends
+    right after the largest peak the response is aperiodic: 1.0. NaN for an empty signal.
     """
-    peaks = half_wave_peaks(np.asarray(x, dtype=float))
+    peaks, spans = half_waves(np.asarray(t, dtype=float), np.asarray(x, dtype=float))
     if len(peaks) == 0 or not np.isfinite(peaks).all():
         return math.nan
     i0 = int(np.argmax(peaks))
     a_max = peaks[i0]
-    if a_max == 0.0 or i0 == len(peaks) - 1:
-        return 1.0
     best = 1.0
-    for a, b in zip(peaks[i0:-1], peaks[i0 + 1:], strict=True):
-        if a < significant * a_max:
+    for i in range(i0, len(peaks) - 1):
+        a, b = peaks[i], peaks[i + 1]
+        if a < significant * a_max or spans[i + 1] > max_half_period or b <= 0.0:
             break
-        if b <= 0.0:
-            continue
         delta = math.log(a / b)
-        zeta = delta / math.hypot(math.pi, delta) if delta > 0 else 0.0
-        best = min(best, zeta)
+        best = min(best, delta / math.hypot(math.pi, delta) if delta > 0 else 0.0)
     return best
 
 
@@ -238,6 +244,7 @@ def compute_metrics(
     for name in ("solve_time", "solve_cpu_time"):  # wall / thread CPU time of the QP solves
         if name in s and m.any():
             out[f"{name}_max"] = float(np.max(s[name][m]))
+            out[f"{name}_p99"] = float(np.percentile(s[name][m], 99.0))
     out.update(_hands_off(s, t, ev["t_release"]))
     return out
 
@@ -253,10 +260,11 @@ def _hands_off(s: Series, t: np.ndarray, t_release: float) -> dict[str, float]:
     if not r.any():
         return out
     w = np.asarray(s["omega"], dtype=float)[r]
+    tr = t[r]
     if "LoHA" in s:
         out["loha_at_release"] = float(s["LoHA"][int(np.argmax(r))])
     out["omega_abs_max_released"] = float(np.max(np.abs(w)))
-    out["omega_damping_released"] = damping_ratio(w)
+    out["omega_damping_released"] = damping_ratio(tr, w)
     return out
 
 
