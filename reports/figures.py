@@ -19,7 +19,7 @@ import numpy as np  # noqa: E402
 from reports.timeseries import Series, read_timeseries  # noqa: E402
 
 LANE_WIDTH = 3.5  # m, default when the run does not say (two-lane road, ego lane centred at 0)
-TTC_CLIP = 10.0  # s, TTC above this (or inf: nobody in the left lane) is drawn at the clip
+TTC_CLIP = 10.0  # s, = harness.world.risk.TTC_MAX (the data's clip; a test keeps them equal)
 
 # (column, label, colour) per panel of Figure 4
 _TORQUES = [("T_driver", "driver", "tab:blue"), ("T_assist", "assist", "tab:red"),
@@ -40,6 +40,15 @@ def _panel(ax: plt.Axes, s: Series, cols: list[tuple[str, str, str]], ylabel: st
     else:
         _no_data(ax, ", ".join(c for c, _, _ in cols))
     return drawn
+
+
+def _shade(axes, t: np.ndarray, flag: np.ndarray) -> None:
+    """Grey bands over every panel where ``flag`` holds (the left car alongside)."""
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], flag.astype(int), [0]))))
+    for i0, i1 in zip(edges[::2], edges[1::2], strict=True):
+        for ax in axes:
+            ax.axvspan(t[i0], t[min(i1, len(t) - 1)], color="0.85", zorder=0, lw=0)
+    axes[-1].text(t[edges[0]], TTC_CLIP * 0.95, " alongside", va="top", fontsize=8, color="0.3")
 
 
 def _no_data(ax: plt.Axes, what: str) -> None:
@@ -78,9 +87,20 @@ def plot_figure4(csv_path: str | Path, png_path: str | Path, title: str = "",
 
     ax = axes[4]
     if "ttc_left" in s:
-        ttc = np.where(np.isfinite(s["ttc_left"]), s["ttc_left"], TTC_CLIP)
-        ax.plot(t, np.clip(ttc, 0.0, TTC_CLIP), color="tab:red", lw=1.2, label="TTC left")
+        ttc = np.clip(np.where(np.isfinite(s["ttc_left"]), s["ttc_left"], TTC_CLIP), 0, TTC_CLIP)
+        along = s["alongside_left"] > 0.5 if "alongside_left" in s else np.zeros_like(t, bool)
+        # alongside there is no longitudinal TTC (the risk signal reads 0): not drawn as one
+        ax.plot(t, np.where(along, np.nan, ttc), color="tab:red", lw=1.2, label="TTC left")
         ax.set_ylim(0.0, TTC_CLIP * 1.05)
+        if along.any():
+            _shade(axes, t, along)
+            if "clearance_left" in s:
+                ax2 = ax.twinx()
+                ax2.plot(t, np.where(along, s["clearance_left"], np.nan), color="tab:purple",
+                         lw=1.2, label="clearance left (alongside)")
+                ax2.set_ylabel("clearance [m]", color="tab:purple")
+                ax2.set_ylim(bottom=min(0.0, float(np.nanmin(s["clearance_left"][along]))))
+                ax2.legend(loc="lower right", fontsize=8)
         ax.legend(loc="upper right", fontsize=8)
     else:
         _no_data(ax, "ttc_left")

@@ -3,9 +3,14 @@
 Longitudinal quantities are measured along the road (arc length ``s``), bumper to bumper:
 a vehicle ahead at centre offset ``ds > 0`` has gap ``ds - (L_ego + L_other)/2``; it closes at
 ``v_ego - v_other``. A vehicle behind closes at ``v_other - v_ego``. ``TTC = gap / closing``
-when closing > 0, else "no conflict" (``ttc_max``); side by side (gap <= 0) gives TTC = 0.
+when closing > 0, else "no conflict" (``ttc_max``, also the clip: :data:`TTC_MAX`).
 ``ttc_left`` is the minimum over the vehicles in the overtaking lane (lane 1), whether they
-approach from behind or the ego approaches them from behind.
+approach from behind or the ego approaches them from behind; it is the arbitration's risk
+input. While a left-lane vehicle overlaps the ego longitudinally (bumper gap <= 0, "alongside")
+there is no longitudinal time to collision: ``alongside_left`` = 1 flags it, ``ttc_left`` then
+reads 0 so that the arbitration keeps seeing high risk, and the risk of that phase is the
+lateral clearance ``clearance_left`` (plots draw the TTC only outside the flagged interval,
+shade the interval and show the clearance instead; reports/figures.py).
 
 The clearance between the ego and a vehicle is the Euclidean distance between their oriented
 rectangles (0 when touching), negative when they overlap (minus the penetration depth along
@@ -21,6 +26,9 @@ from harness.cosim.unit import Port, PythonUnit
 from harness.world.traffic import TrafficVehicle
 
 Polygon = Sequence[tuple[float, float]]
+
+#: s, "no conflict" value and clip of every TTC (the plots use the same value)
+TTC_MAX = 10.0
 
 
 def time_to_collision(
@@ -112,14 +120,15 @@ def rect_clearance(x1: float, y1: float, psi1: float, l1: float, w1: float,
 
 
 class RiskUnit(PythonUnit):
-    """``ttc_left``, gaps and clearances of the ego with respect to the traffic.
+    """``ttc_left``, gaps, clearances and the alongside flag of the ego and the traffic.
 
     Inputs: ego pose ``x, y, psi``, speed ``vx``, arc length ``s`` (from the road unit) and
     ``<id>_s, <id>_x, <id>_y, <id>_psi, <id>_v`` of every traffic vehicle.
     Outputs: ``ttc_left`` (s), ``gap_left`` (bumper gap to the left-lane vehicle with the lowest
     TTC), ``gap_lead`` / ``v_lead`` (nearest vehicle ahead in the ego lane; ``gap_max`` and the
     ego speed when there is none), ``clearance_left`` (smallest rectangle clearance to the
-    left-lane vehicles), ``clearance_min`` (to any vehicle) and ``collision`` (1 on overlap).
+    left-lane vehicles), ``clearance_min`` (to any vehicle), ``collision`` (1 on overlap) and
+    ``alongside_left`` (1 while a left-lane vehicle overlaps longitudinally: ``ttc_left`` = 0).
     """
 
     feedthrough = True
@@ -129,7 +138,7 @@ class RiskUnit(PythonUnit):
         vehicles: Sequence[TrafficVehicle],
         ego_length: float = 4.7,
         ego_width: float = 1.85,
-        ttc_max: float = 20.0,
+        ttc_max: float = TTC_MAX,
         gap_max: float = 500.0,
         name: str = "risk",
         step_size: float | None = None,
@@ -161,6 +170,8 @@ class RiskUnit(PythonUnit):
             Port("clearance_left", "m", self.gap_max, "min rectangle clearance, left lane"),
             Port("clearance_min", "m", self.gap_max, "min rectangle clearance, any vehicle"),
             Port("collision", "", 0.0, "1 when the ego overlaps a vehicle"),
+            Port("alongside_left", "", 0.0,
+                 "1 while a left-lane vehicle overlaps the ego longitudinally (no TTC)"),
         )
         self.step_size = step_size
         super().__init__(name)
@@ -170,6 +181,7 @@ class RiskUnit(PythonUnit):
         ex, ey, epsi = u["x"], u["y"], u["psi"]
         ttc_l, gap_l, clr_l, clr = self.ttc_max, self.gap_max, self.gap_max, self.gap_max
         gap_lead, v_lead = self.gap_max, u["vx"]
+        alongside = 0.0
         s_ego, v_ego = u["s"], u["vx"]
         for v in self.vehicles:
             ds = u[f"{v.id}_s"] - s_ego
@@ -186,6 +198,8 @@ class RiskUnit(PythonUnit):
             clr = min(clr, c)
             if v.lane == 1:
                 clr_l = min(clr_l, c)
+                if gap <= 0.0:
+                    alongside = 1.0
                 if ttc < ttc_l or (ttc == ttc_l and abs(gap) < abs(gap_l)):
                     ttc_l, gap_l = ttc, gap
             elif v.lane == 0 and ds > 0.0 and gap < gap_lead:
@@ -197,3 +211,4 @@ class RiskUnit(PythonUnit):
         y["clearance_left"] = clr_l
         y["clearance_min"] = clr
         y["collision"] = 1.0 if clr < 0.0 else 0.0
+        y["alongside_left"] = alongside
