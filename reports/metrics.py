@@ -134,22 +134,21 @@ def damping_ratio(t: np.ndarray, x: np.ndarray, significant: float = 0.2,
 
     Successive half-wave peaks of a damped oscillation ``exp(-zeta wn t) sin(wd t)`` are half a
     period apart, so their ratio is ``exp(-delta)`` with ``delta = pi zeta / sqrt(1 - zeta^2)``,
-    i.e. ``zeta = delta / sqrt(pi^2 + delta^2)``. From the largest half-wave on, every pair whose
-    first peak is at least ``significant`` times the largest counts and the smallest zeta is
-    returned (the least damped swing). The oscillation ends at the first half-wave longer than
-    ``max_half_period`` (slower than the wheel's modes) or at the end of the signal; if it ends
-    right after the largest peak the response is aperiodic: 1.0. NaN for an empty signal.
+    i.e. ``zeta = delta / sqrt(pi^2 + delta^2)``. Every pair of successive half-waves counts
+    whose first peak is at least ``significant`` times the largest and whose second half-wave
+    lasts at most ``max_half_period`` (a slower one is not a swing of the wheel); the smallest
+    zeta is returned (the least damped swing; 0 when the peaks grow). No such pair: the
+    response is aperiodic, 1.0. NaN for an empty signal.
     """
     peaks, spans = half_waves(np.asarray(t, dtype=float), np.asarray(x, dtype=float))
     if len(peaks) == 0 or not np.isfinite(peaks).all():
         return math.nan
-    i0 = int(np.argmax(peaks))
-    a_max = peaks[i0]
+    a_max = float(np.max(peaks))
     best = 1.0
-    for i in range(i0, len(peaks) - 1):
+    for i in range(len(peaks) - 1):
         a, b = peaks[i], peaks[i + 1]
-        if a < significant * a_max or spans[i + 1] > max_half_period or b <= 0.0:
-            break
+        if a < significant * a_max or a == 0.0 or spans[i + 1] > max_half_period or b <= 0.0:
+            continue
         delta = math.log(a / b)
         best = min(best, delta / math.hypot(math.pi, delta) if delta > 0 else 0.0)
     return best

@@ -165,6 +165,23 @@ def test_release_after_sustained_opposition_and_regrip() -> None:
     assert outs[-1][1]["hands"] == 1.0 and outs[-1][1]["released"] == 0.0
 
 
+def test_release_event_lets_go_at_its_time() -> None:
+    """A ``release`` event (hands off during lane keeping): released at the event time, grip
+    ramps to zero over letgo_time, pending events dropped, hands back after hold + regrip."""
+    p = DriverParams(release_hold=1.0, regrip_time=0.5, letgo_time=0.1,
+                     events=(DriverEvent("release", at_time=0.5),
+                             DriverEvent("lane_change", at_time=0.8)))
+    d = DriverUnit(ROAD, p)
+    d.initialize(0.0)
+    t, outs = _resist(d, 0.0, 0.9, 0.0)
+    rel = [tt for tt, o in outs if o["released"] == 1.0]
+    assert rel and rel[0] == pytest.approx(0.5, abs=0.005)
+    assert [o for tt, o in outs if tt >= 0.61][0]["hands"] == 0.0
+    assert all(o["intention"] == 0.0 for _, o in outs)  # the later lane change never fires
+    t, outs = _resist(d, t, 1.5, 0.0)
+    assert outs[-1][1]["hands"] == 1.0 and outs[-1][1]["released"] == 0.0
+
+
 def test_disabled_driver_applies_no_torque() -> None:
     d = DriverUnit(ROAD, DriverParams(enabled=False,
                                       events=(DriverEvent("lane_change", at_time=0.0),)))

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from reports.metrics import compute_metrics, event_times, json_safe
+from reports.metrics import compute_metrics, damping_ratio, event_times, json_safe
 
 DT = 0.01
 
@@ -125,3 +125,58 @@ def test_settled_window_and_unknown_window() -> None:
     assert compute_metrics(s, settle_time=4.0)["e_y_abs_max_settled"] == pytest.approx(0.05)
     with pytest.raises(ValueError, match="unknown metrics window"):
         compute_metrics(s, window="middle")
+
+
+@pytest.mark.parametrize("zeta", [0.05, 0.1, 0.25, 0.4, 0.7])
+def test_damping_ratio_of_a_damped_sinusoid(zeta: float) -> None:
+    """exp(-zeta wn t) sin(wd t) at the column's ~4 Hz: its log decrement gives zeta back (the
+    half-wave peaks are exactly half a damped period apart; sampling at 1 ms costs < 1 %)."""
+    t = np.arange(0.0, 4.0, 0.001)
+    wn = 2 * math.pi * 4.0
+    x = 3.0 * np.exp(-zeta * wn * t) * np.sin(wn * math.sqrt(1 - zeta**2) * t)
+    assert damping_ratio(t, x) == pytest.approx(zeta, rel=0.01)
+    # half-waves below 20 % of the largest (the ringing's tail, noise) do not count
+    assert damping_ratio(t, x + 1e-4 * np.sin(2 * math.pi * 40 * t)) == pytest.approx(
+        zeta, rel=0.01)
+
+
+def test_damping_ratio_aperiodic_growing_and_slow() -> None:
+    t = np.arange(0.0, 3.0, 0.001)
+    assert damping_ratio(t, t * np.exp(-5 * t)) == 1.0  # one swing, never back: aperiodic
+    grow = np.exp(0.3 * t) * np.sin(2 * math.pi * 4 * t)
+    assert damping_ratio(t, grow) == 0.0  # unstable: peaks grow
+    # a fast pulse followed by a slow (0.5 Hz) unwinding is not an oscillation of the wheel
+    t = np.arange(0.0, 2.2, 0.001)
+    slow = np.where(t < 0.2, np.sin(math.pi * t / 0.2), -0.3 * np.sin(math.pi * (t - 0.2) / 2.0))
+    assert damping_ratio(t, slow) == 1.0
+    assert damping_ratio(t, slow, max_half_period=5.0) == pytest.approx(
+        math.log(1 / 0.3) / math.hypot(math.pi, math.log(1 / 0.3)), rel=1e-3)
+    assert math.isnan(damping_ratio(t[:0], t[:0]))
+
+
+def test_hands_off_effort_and_solve_time_metrics() -> None:
+    s = _series()
+    t = s["time"]
+    s["released"][(t >= 3.0) & (t < 6.0)] = 1.0
+    s["LoHA"][t >= 2.5] = 0.95
+    wn, zeta = 2 * math.pi * 4, 0.2
+    tau = np.clip(t - 3.0, 0.0, None)
+    s["omega"] = np.where(t >= 3.0, 2.0 * np.exp(-zeta * wn * tau) * np.sin(
+        wn * math.sqrt(1 - zeta**2) * tau), 0.0)
+    s["omega"][t >= 6.0] = 5.0  # the hands are back: not judged
+    s["T_driver"] = np.where((t >= 1.0) & (t < 1.5), 4.5, 1.0)
+    s["solve_time"] = np.full_like(t, 1e-4)
+    s["solve_time"][10] = 3e-3
+    s["solve_cpu_time"] = np.full_like(t, 5e-5)
+    m = compute_metrics(s)
+    assert m["t_release"] == pytest.approx(3.0) and m["loha_at_release"] == 0.95
+    # sampled at 10 ms: the peak and the decrement are exact to the sampling
+    assert m["omega_abs_max_released"] == pytest.approx(
+        2.0 * math.sqrt(1 - zeta**2) * math.exp(-zeta * math.acos(zeta) / math.sqrt(1 - zeta**2)),
+        rel=0.01)
+    assert m["omega_damping_released"] == pytest.approx(zeta, abs=0.02)
+    assert m["t_driver_above_4_duration"] == pytest.approx(0.5)
+    assert m["solve_time_max"] == 3e-3 and m["solve_time_p99"] == pytest.approx(1e-4)
+    assert m["solve_cpu_time_p99"] == pytest.approx(5e-5)
+    del s["released"]
+    assert math.isnan(compute_metrics(s)["omega_damping_released"])

@@ -27,6 +27,18 @@ def test_shipped_catalogue_loads_and_is_consistent() -> None:
     # every scenario of the paper has requirements
     for stem in ("overtake_high_risk", "overtake_low_risk", "overtake_return"):
         assert ids_for_scenario(stem, cat)
+    # every entry says where it comes from; the paper's numbers sit inside their bands
+    assert all(req.source.strip() for req in cat.values())
+    paper = {rid: req for rid, req in cat.items() if req.paper is not None}
+    assert {"S1-INTENTION", "S1-TASSIST-PEAK", "S1-AY", "S2-TDRIVER", "S2-AY"} <= set(paper)
+    assert all(req.check(req.paper) for req in paper.values())
+    assert cat["S1-AY"].limit == (4.0, 6.0) and cat["S2-AY"].limit == (1.5, 2.5)
+    assert cat["S1-TASSIST-PEAK"].limit == (8.5, 11.5) and cat["S2-TDRIVER"].limit == (4.0, 6.0)
+    # MPC feasibility and solve time are judged in every scenario of the paper + lane keeping
+    for stem in ("overtake_high_risk", "overtake_low_risk", "overtake_return", "lane_keep_curve",
+                 "hands_off_lane_keep"):
+        metrics = {cat[i].metric for i in ids_for_scenario(stem, cat)}
+        assert {"mpc_failed_steps", "solve_cpu_time_p99"} <= metrics, stem
 
 
 def _write(tmp_path: Path, body: str) -> Path:
@@ -43,6 +55,7 @@ text = "at most"
 metric = "m1"
 op = "<="
 limit = 1.0
+source = "project"
 
 [[requirement]]
 id = "R-BT"
@@ -52,6 +65,8 @@ metric = "m2"
 unit = "N·m"
 op = "between"
 limit = [8, 15]
+source = "paper, Fig. 4"
+paper = 10.0
 
 [[requirement]]
 id = "R-GT"
@@ -60,6 +75,8 @@ text = "strictly above"
 metric = "m3"
 op = ">"
 limit = 0
+source = "paper, text"
+paper_note = "always positive"
 """
 
 
@@ -117,6 +134,12 @@ def test_limit_text(tmp_path: Path) -> None:
         (('limit = 0\n', 'limit = "zero"\n'), r"'R-GT': key 'limit': expected a number"),
         (('id = "R-GT"', 'id = "R-LE"'), r"'R-LE': duplicate id"),
         (('unit = "N·m"', 'units = "N·m"'), r"'R-BT': unknown key\(s\) 'units'"),
+        (('source = "project"\n', ''), r"requirement 'R-LE': missing key 'source'"),
+        (('source = "project"', 'source = " "'), r"'R-LE': key 'source' must be a non-empty"),
+        (('paper = 10.0', 'paper = "ten"'), r"'R-BT': key 'paper': expected a number"),
+        (('paper = 10.0', 'paper = 16.0'), r"'R-BT': key 'paper': the paper's value 16 is "
+                                            r"outside the acceptance band \(between 8 and 15"),
+        (('paper_note = "always positive"', 'paper_note = 1'), r"'R-GT': key 'paper_note' must"),
     ],
 )
 def test_malformed_catalogue_names_file_id_and_key(tmp_path: Path, mutation: tuple[str, str],

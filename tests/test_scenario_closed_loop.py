@@ -17,8 +17,14 @@ import pytest
 from harness.commands.run import main
 from harness.scenario import load_scenario
 from harness.scenario.runner import RunResult, run_scenario
+from reports.requirements import load_catalogue
 
-SCENARIOS = ("overtake_high_risk", "overtake_low_risk", "overtake_return", "lane_keep_curve")
+SCENARIOS = ("overtake_high_risk", "overtake_low_risk", "overtake_return", "lane_keep_curve",
+             "hands_off_lane_keep")
+#: paper bands this loop does NOT reproduce (issue 11, docs/architecture.md "Reproduction"):
+#: S1's |ay| ~5 m/s² would need ~12 N·m of aligning torque held at the wheel, above the
+#: paper's own 10 ± 1.5 N·m assist band. Asserted to fail, so that a fix shows up here.
+NOT_REPRODUCED = {"S1-AY"}
 #: robustness grid: vehicle mass x tyre cornering stiffness (both axles), the corners of
 #: +-10 % and +-20 %
 CORNERS = [(1.1, 1.2), (1.1, 0.8), (0.9, 1.2), (0.9, 0.8)]
@@ -39,7 +45,8 @@ def test_every_requirement_is_met(nominal: dict[str, RunResult], stem: str) -> N
     r = nominal[stem]
     assert r.error is None
     assert len(r.verdicts) == len(load_scenario(stem).requirements) > 0
-    assert r.passed, _report(r)
+    assert all(v.passed for v in r.verdicts if v.id not in NOT_REPRODUCED), _report(r)
+    assert not any(v.passed for v in r.verdicts if v.id in NOT_REPRODUCED)
 
 
 def test_s1_high_risk_shape(nominal: dict[str, RunResult]) -> None:
@@ -53,7 +60,25 @@ def test_s1_high_risk_shape(nominal: dict[str, RunResult]) -> None:
     # the left-lane vehicle really was a risk: TTC below 3 s during the intention
     during = (s["time"] >= m["t_intention"]) & (s["time"] <= m["t_release"])
     assert max(s["ttc_left"][during]) < 3.0
+    assert 15.0 <= m["t_intention"] <= 17.0  # after the paper's 16 s of lane keeping
+    # the car then passes alongside: flagged (no longitudinal TTC), lateral clearance > 0,
+    # and the arbitration's risk input stays at "high risk" (0) throughout
+    along = s["alongside_left"] > 0.5
+    assert along.any() and max(s["ttc_left"][along]) == 0.0
+    assert min(s["clearance_left"][along]) > 0.0
     assert abs(s["e_y"][-1]) < 0.3
+
+
+def test_hands_off_the_wheel_settles_without_ringing(nominal) -> None:
+    """S1's release and the hands-off lane keeping: the wheel let go against the LoHA spring
+    (LoHA high) settles without oscillating, and the car returns to its lane."""
+    for stem in ("overtake_high_risk", "hands_off_lane_keep"):
+        m, s = nominal[stem].metrics, nominal[stem].series
+        assert m["loha_at_release"] >= 0.9, stem
+        assert m["omega_abs_max_released"] <= 1.5 and m["omega_damping_released"] >= 0.4, stem
+        after = s["time"] >= m["t_release"] + 1.0
+        assert max(abs(s["omega"][after])) < 0.5, stem  # no sustained swing
+        assert m["mpc_failed_steps"] == 0 and m["recovery_time_0p3"] < 6.0, stem
 
 
 def test_s2_authority_goes_to_the_driver_and_the_car_changes_lane(nominal) -> None:
@@ -61,7 +86,8 @@ def test_s2_authority_goes_to_the_driver_and_the_car_changes_lane(nominal) -> No
     s = nominal["overtake_low_risk"].series
     assert m["losa_initial"] >= 0.95 and m["losa_final"] <= 0.05
     assert m["losa_step_duration"] >= 0.3 and m["losa_max_rise"] <= 0.05
-    assert m["t_driver_abs_max"] <= 6.0 and m["ay_abs_max"] <= 3.0
+    assert 4.0 <= m["t_driver_abs_max"] <= 6.0 and 1.5 <= m["ay_abs_max"] <= 2.5  # paper
+    assert m["t_driver_above_4_duration"] <= 1.0
     assert m["left_lane_offset_final"] <= 0.3
     assert min(s["ttc_left"]) > 6.0  # no one in the left lane: low risk throughout
     assert math.isnan(m["t_release"])  # the driver never had to let go
@@ -83,7 +109,11 @@ def test_verdicts_hold_over_the_robustness_grid(built_fmus, stem: str, mass: flo
         {"Vehicle": {"m": mass, "Cf": stiffness, "Cr": stiffness}})
     r = run_scenario(sc, None, built_fmus)
     assert r.error is None
-    assert r.passed, f"m x{mass}, C x{stiffness}: {_report(r)}"
+    # the paper's numeric bands describe the nominal car (they are reproduction, not
+    # robustness, criteria); every other requirement must hold on the grid
+    cat = load_catalogue()
+    judged = [v for v in r.verdicts if cat[v.id].paper is None or cat[v.id].op != "between"]
+    assert judged and all(v.passed for v in judged), f"m x{mass}, C x{stiffness}: {_report(r)}"
 
 
 def test_scmil_run_writes_results_and_the_baseline(built_fmus, tmp_path: Path) -> None:

@@ -44,7 +44,7 @@ def test_bundled_scenarios_load_with_their_requirements() -> None:
     cat = load_catalogue()
     assert {p.stem for p in BUNDLED} >= {"overtake_high_risk", "overtake_low_risk",
                                          "overtake_return", "lane_keep_curve",
-                                         "overtake_low_risk_manual"}
+                                         "overtake_low_risk_manual", "hands_off_lane_keep"}
     for p in BUNDLED:
         sc = load_scenario(p)
         for rid in sc.requirements:  # each scenario carries the catalogue entries written for it
@@ -52,6 +52,9 @@ def test_bundled_scenarios_load_with_their_requirements() -> None:
     s3 = load_scenario("overtake_return")
     assert s3.metrics_window == "return"
     assert [e.action for e in s3.driver.events] == ["lane_change", "return"]
+    ho = load_scenario("hands_off_lane_keep")
+    assert [(e.action, e.at_time) for e in ho.driver.events] == [("lane_change", 2.0),
+                                                                 ("release", 4.5)]
     manual = load_scenario("overtake_low_risk_manual")
     assert manual.controller.enabled is False and manual.baseline_for == "overtake_low_risk"
 
@@ -81,6 +84,8 @@ def test_minimal_file_and_defaults(tmp_path: Path) -> None:
     ("duration = 5.0", "duration = 5.0\nrecord_step = 0.0015", "scenario.record_step",
      "not an integer multiple"),
     ('action = "lane_change"', 'action = "jump"', "driver.event[1].action", "not one of"),
+    ('action = "lane_change"', 'action = "release"', "driver.event[1].at_gap",
+     "a 'release' is triggered at_time only"),
     ("speed = 15.0", "speed = [[0.0, 15.0], [0.0, 16.0]]", "traffic[1].speed[1]",
      "times must increase"),
 ])

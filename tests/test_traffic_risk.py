@@ -158,3 +158,26 @@ def test_risk_unit_on_a_two_lane_road() -> None:
     assert out["ttc_left"] == 0.0
     assert out["clearance_left"] == pytest.approx(-(1.85 - 0.5))
     assert out["collision"] == 1.0
+    assert out["alongside_left"] == 1.0
+    # alongside in the own lane: flagged, the arbitration still reads TTC 0 (high risk), and
+    # the risk of this phase is the lateral clearance between the sides: 3.5 - 1.85/2 - 1.8/2
+    values.update({"y": road.to_global(100.0, 0.0)[1]})
+    unit.set_inputs([values[p.name] for p in unit.inputs])
+    unit.update(0.0)
+    out = _outputs(unit)
+    assert out["alongside_left"] == 1.0 and out["ttc_left"] == 0.0 and out["collision"] == 0.0
+    assert out["clearance_left"] == pytest.approx(3.5 - 1.85 / 2 - left.width / 2)
+    # 1 m of bumper gap: not alongside any more, a longitudinal TTC again (closing 10 m/s)
+    values.update({"left_s": 100.0 - 4.6 - 1.0, "left_x": 100.0 - 4.6 - 1.0})
+    unit.set_inputs([values[p.name] for p in unit.inputs])
+    unit.update(0.0)
+    out = _outputs(unit)
+    assert out["alongside_left"] == 0.0 and out["ttc_left"] == pytest.approx(0.1)
+
+
+def test_one_ttc_clip_in_data_and_plots() -> None:
+    from harness.world.risk import TTC_MAX
+    from reports.figures import TTC_CLIP
+
+    assert TTC_MAX == TTC_CLIP
+    assert RiskUnit([]).ttc_max == TTC_MAX
