@@ -89,9 +89,11 @@ _OUTPUT_INFO = {
     "T_mpc": ("Real", "N.m", "MPC torque (first move of the plan, or the fallback)"),
     "T_loha": ("Real", "N.m", "LoHA stiffness/damping torque"),
     "theta_ref": ("Real", "rad", "optimal wheel angle: predicted theta one MPC step ahead"),
-    "mpc_status": ("Integer", "", "0 ok, 1 QP failed: shifted plan, 2 QP failed: ramp to 0"),
+    # mpc_status / mpc_iterations are whole numbers in Real variables: with every output Real
+    # the master's C fast path can step the controller with the plant at 1 kHz (issue 11)
+    "mpc_status": ("Real", "", "0 ok, 1 QP failed: shifted plan, 2 QP failed: ramp to 0"),
     "de_y_dt": ("Real", "m/s", "filtered de_y/dt used by the arbitration"),
-    "mpc_iterations": ("Integer", "", "qrqp iterations of the last MPC step"),
+    "mpc_iterations": ("Real", "", "qrqp iterations of the last MPC step (a whole number)"),
     "solve_time": ("Real", "s", "wall time of the last QP solve (clock_gettime, CLOCK_MONOTONIC)"),
     "solve_cpu_time": ("Real", "s", "CPU time of this thread in the last QP solve (no preemption)"),
     "step_time": ("Real", "s", "wall time of the last MPC step (pre + QP + post)"),

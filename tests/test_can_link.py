@@ -61,10 +61,12 @@ def test_lane_keeping_over_can_matches_the_direct_loop(direct, buses, built_fmus
     assert np.abs(s["hw_T_assist"][1:] - s["T_assist_sent"][1:]).max() <= 0.0005 + 1e-12
     metrics, verdicts, passed = judge(sc, s)
     assert passed, verdicts
-    # one extra 10 ms cycle of delay each way and 1 mN.m / 0.5 mrad quantisation: the lateral
-    # error stays within 10 % of its own peak of the direct loop (measured: 2.3 mm of 27 mm)
+    # one extra 10 ms cycle of delay each way and 1 mN.m / 0.5 mrad quantisation, against a
+    # direct loop whose controller steps at 1 kHz (its MPC torque applies 1 ms after the sample,
+    # over CAN a frame cycle later): the lateral error stays within 20 % of its own peak of the
+    # direct loop (measured: 4.4 mm of 27 mm; 2.3 mm when the direct loop stepped at 100 Hz)
     peak = np.abs(ref["e_y"]).max()
-    assert np.abs(s["e_y"] - ref["e_y"]).max() <= 0.1 * peak
+    assert np.abs(s["e_y"] - ref["e_y"]).max() <= 0.2 * peak
     assert metrics["e_y_abs_max"] == pytest.approx(np.abs(ref["e_y"]).max(), rel=0.1)
 
 

@@ -10,7 +10,7 @@ from controller.params import load_params
 from controller.reference import ControllerReference
 
 P = load_params()
-DT = P.Ts_ctrl
+DT = P.Ts_mpc  # every reference step an MPC (and arbitration) step
 DOWN, UP = P.tunable["losa_rate_down"], P.tunable["losa_rate_up"]
 
 

@@ -53,8 +53,9 @@ class Fmu:
 
     def get(self) -> dict:
         y = dict(zip(REAL_OUT, self.s.getReal([self.vr[n] for n in REAL_OUT]), strict=True))
-        st, it = self.s.getInteger([self.vr["mpc_status"], self.vr["mpc_iterations"]])
-        y["mpc_status"], y["mpc_iterations"] = float(st), float(it)
+        st, it = self.s.getReal([self.vr["mpc_status"], self.vr["mpc_iterations"]])
+        assert st == int(st) and it == int(it)  # whole numbers in Real variables
+        y["mpc_status"], y["mpc_iterations"] = st, it
         y["solve_time"], y["step_time"] = self.s.getReal([self.vr["solve_time"],
                                                           self.vr["step_time"]])
         return y
@@ -91,7 +92,9 @@ def test_variables_and_metadata(fmu_path) -> None:
                                        "theta_ref", "mpc_status", "mpc_iterations",
                                        "solve_time", "controller_enabled", "K_max", "N", "Ts"):
         assert n in names, n
-    assert f.var["mpc_status"].type == "Integer" and f.var["controller_enabled"].type == "Integer"
+    # every output Real (the harness's C fast path steps the FMU at 1 kHz); the parameter
+    # controller_enabled stays Integer
+    assert f.var["mpc_status"].type == "Real" and f.var["controller_enabled"].type == "Integer"
     assert f.var["T_driver"].causality == "input" and f.var["w_ey"].causality == "parameter"
     assert f.var["w_ey"].variability == "tunable"
     assert float(f.md.defaultExperiment.stepSize) == P.Ts_ctrl

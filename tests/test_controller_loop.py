@@ -46,6 +46,6 @@ def test_large_initial_offset_recovers_with_bounds_active(fmus) -> None:
     assert np.all(res["mpc_status"] == 0)
     assert res["mpc_iterations"].max() >= 2  # active-set changes happened
     dT = np.abs(np.diff(res["T_mpc"][::10]))  # one sample per controller step
-    bound = P.tunable["dT_max"] * P.Ts_ctrl
+    bound = P.tunable["dT_max"] * P.Ts_mpc
     assert dT.max() == pytest.approx(bound, rel=1e-6)  # rate bound reached, not exceeded
     assert np.abs(res["e_y"][res["time"] >= 6.0]).max() < 0.1

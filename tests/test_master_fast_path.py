@@ -121,10 +121,10 @@ def test_closed_loop_scenario_fast_equals_python(built_fmus):
         runs[fast] = _run(built.system, fast, sc.duration, sc.record_step)
     (m_fast, fast), (_m, py) = runs[True], runs[False]
     _same(fast, py, TIMING)
-    # the kernel takes every step at which only the plant FMUs (1 ms) are due and nothing is
-    # recorded: counted here from the units' rates
+    # the kernel takes every step at which only the FMUs (plant and controller, 1 ms) are due
+    # and nothing is recorded: counted here from the units' rates
     sysm = m_fast.system
-    others = [sysm.rate(n) for n in sysm.units if n not in ("vehicle", "steering")]
+    others = [sysm.rate(n) for n in sysm.units if n not in ("vehicle", "steering", "controller")]
     every = round(sc.record_step / sc.base_step)
     n_end = round(sc.duration / sc.base_step)
     expected = sum(1 for n in range(n_end) if n % every and all(n % k for k in others))

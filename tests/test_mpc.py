@@ -13,7 +13,9 @@ from controller.params import MODEL_KEYS, load_params
 from controller.reference import ControllerReference
 
 P = load_params()
-N, TS, DT = P.N, P.Ts, P.Ts_ctrl
+#: the reference stepped at h = Ts_mpc: every call is an MPC step (the FMU's 1 kHz LoHA loop in
+#: between is tested in test_loha_torque_is_paper_equation_1 and test_controller_fmu.py)
+N, TS, DT = P.N, P.Ts, P.Ts_mpc
 
 
 def np_continuous(vx: float, p: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -156,11 +158,13 @@ def test_unconstrained_solution_equals_dense_least_squares(fns, case) -> None:
     assert y["mpc_status"] == 0 and ref.last_qp["stats"]["success"]
     np.testing.assert_allclose(U, U_ref, rtol=0, atol=1e-6)
     assert y["T_mpc"] == pytest.approx(U_ref[0], abs=1e-6)
-    # theta_ref = theta one MPC step ahead under the plan the MPC makes without the driver
-    M0, b0 = _qp_case(ref, {**u, "T_driver": 0.0}, T_prev=0.3)
+    # theta_ref = theta one MPC step ahead under the plan the MPC makes without the driver, for
+    # the wheel at rest at its current angle (omega = 0: no feedback of the wheel's own rate)
+    u0 = {**u, "T_driver": 0.0, "omega": 0.0}
+    M0, b0 = _qp_case(ref, u0, T_prev=0.3)
     U0 = np.clip(np.linalg.lstsq(M0, b0, rcond=None)[0], -15, 15)
     Ad, Bd = np_discrete(u["vx"], P.model)
-    x1 = Ad @ [u[n] for n in prediction_model.STATE_NAMES] + Bd @ [
+    x1 = Ad @ [u0[n] for n in prediction_model.STATE_NAMES] + Bd @ [
         U0[0], 0.0, 0.5 * (u["kappa"] + u["kappa_preview_1"])]
     assert y["theta_ref"] == pytest.approx(x1[4], abs=1e-8)
 
@@ -296,11 +300,32 @@ def test_loha_torque_is_paper_equation_1(fns) -> None:
     K = pm["trail"] * pm["Cf"] / pm["ratio"] ** 2
     K_loha = y["LoHA"] * P.tunable["K_max"]
     B_eq = pm["B"] * np.sqrt((K + K_loha) / K)
+    B_add = B_eq - pm["B"] + y["LoHA"] * P.tunable["B_loha"]
     assert y["LoHA"] > 0.4
-    expected = K_loha * (y["theta_ref"] - u["theta"]) - (B_eq - pm["B"]) * u["omega"]
+    expected = K_loha * (y["theta_ref"] - u["theta"]) - B_add * u["omega"]
     assert y["T_loha"] == pytest.approx(expected, abs=1e-12)
     assert y["T_assist"] == pytest.approx(
         np.clip(y["LoSA"] * y["T_mpc"] + y["T_loha"], -15, 15), abs=1e-12)
+    # the 1 kHz loop between MPC steps: same law on the fresh wheel angle and rate, with the
+    # held LoHA, LoSA, T_mpc and theta_ref
+    ref2 = ControllerReference(functions=fns)
+    ref2.initialize(u)
+    y1 = ref2.step(u, P.Ts_ctrl)  # an MPC step (the first)
+    assert not ref2.mpc_due()
+    u2 = {**u, "theta": 0.25, "omega": -0.4}
+    y2 = ref2.step(u2, P.Ts_ctrl)
+    for n in ("LoHA", "LoSA", "T_mpc", "theta_ref", "mpc_status", "mpc_iterations"):
+        assert y2[n] == y1[n], n
+    K2 = y1["LoHA"] * P.tunable["K_max"]
+    B2 = pm["B"] * np.sqrt((K + K2) / K) - pm["B"] + y1["LoHA"] * P.tunable["B_loha"]
+    assert y2["T_loha"] == pytest.approx(K2 * (y1["theta_ref"] - 0.25) + B2 * 0.4, abs=1e-12)
+    assert y2["T_assist"] == pytest.approx(
+        np.clip(y1["LoSA"] * y1["T_mpc"] + y2["T_loha"], -15, 15), abs=1e-12)
+    k = round(P.Ts_mpc / P.Ts_ctrl)
+    for _ in range(k - 2):
+        assert not ref2.mpc_due()
+        ref2.step(u2, P.Ts_ctrl)
+    assert ref2.mpc_due()  # the MPC again Ts_mpc after the first one
 
 
 def test_bad_params_file_is_a_clear_error(tmp_path) -> None:

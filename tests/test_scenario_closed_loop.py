@@ -17,13 +17,14 @@ import pytest
 from harness.commands.run import main
 from harness.scenario import load_scenario
 from harness.scenario.runner import RunResult, run_scenario
-from reports.requirements import load_catalogue
+from reports.requirements import evaluate, ids_for_scenario, load_catalogue
 
 SCENARIOS = ("overtake_high_risk", "overtake_low_risk", "overtake_return", "lane_keep_curve",
              "hands_off_lane_keep")
-#: paper bands this loop does NOT reproduce (issue 11, docs/architecture.md "Reproduction"):
+#: paper bands this loop does NOT reproduce (issue 11, docs/architecture.md "Not reproduced"):
 #: S1's |ay| ~5 m/s² would need ~12 N·m of aligning torque held at the wheel, above the
-#: paper's own 10 ± 1.5 N·m assist band. Asserted to fail, so that a fix shows up here.
+#: paper's own 10 ± 1.5 N·m assist band. In the catalogue, not gated by the scenario file, and
+#: asserted to fail here, so that a fix shows up.
 NOT_REPRODUCED = {"S1-AY"}
 #: robustness grid: vehicle mass x tyre cornering stiffness (both axles), the corners of
 #: +-10 % and +-20 %
@@ -45,8 +46,12 @@ def test_every_requirement_is_met(nominal: dict[str, RunResult], stem: str) -> N
     r = nominal[stem]
     assert r.error is None
     assert len(r.verdicts) == len(load_scenario(stem).requirements) > 0
-    assert all(v.passed for v in r.verdicts if v.id not in NOT_REPRODUCED), _report(r)
-    assert not any(v.passed for v in r.verdicts if v.id in NOT_REPRODUCED)
+    assert r.passed, _report(r)
+    # the paper bands of this scenario that the run does not gate are exactly the known ones
+    cat = load_catalogue()
+    ungated = [i for i in ids_for_scenario(stem, cat) if i not in load_scenario(stem).requirements]
+    assert set(ungated) == {i for i in NOT_REPRODUCED if cat[i].scenario == stem}
+    assert not any(v.passed for v in evaluate(ungated, r.metrics, cat))
 
 
 def test_s1_high_risk_shape(nominal: dict[str, RunResult]) -> None:

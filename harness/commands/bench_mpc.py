@@ -159,7 +159,10 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     res = lane_keeping_loop(paths, args.duration, interval=P.Ts_ctrl, e_y0=args.e_y0)
     wall = time.perf_counter() - t0
-    sel = res["time"] > 0  # first record is the initialization (no solve)
+    # MPC steps only (the first record is the initialization; between MPC steps the FMU runs
+    # the 1 kHz LoHA loop and holds solve_time / mpc_iterations)
+    k_mpc = round(P.Ts_mpc / P.Ts_ctrl)
+    sel = (res["time"] > 0) & (np.arange(len(res["time"])) % k_mpc == 1)
     solve = res["solve_time"][sel] * 1e6
     stept = res["step_time"][sel] * 1e6
     cpu = res["solve_cpu_time"][sel] * 1e6
@@ -167,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     n = len(solve)
     print(f"closed loop: {args.duration:g} s at 20 m/s, R = 500 m, e_y(0) = {args.e_y0:g} m, "
           f"N = {P.N}, Ts = {P.Ts} s, "
-          f"controller every {P.Ts_ctrl} s -> {n} MPC solves ({wall:.1f} s wall)")
+          f"MPC every {P.Ts_mpc} s (LoHA loop every {P.Ts_ctrl} s) -> {n} MPC solves "
+          f"({wall:.1f} s wall)")
     settle = min(10.0, 0.5 * args.duration)  # the curve is entered at ~5-8 s
     print(f"  max |e_y| after {settle:g} s: "
           f"{np.abs(res['e_y'][res['time'] >= settle]).max():.4f} m, "
@@ -198,11 +202,13 @@ def main(argv: list[str] | None = None) -> int:
     qps, py_qrqp, dev = [], [], 0.0
     for i in rows[:-1]:
         u = {nm: float(u_at[nm][i]) for nm in names}
+        due = ref.mpc_due()
         t1 = time.perf_counter()
         y = ref.step(u, P.Ts_ctrl)
-        py_qrqp.append(time.perf_counter() - t1)
         dev = max(dev, abs(y["T_mpc"] - float(res["T_mpc"][i + 1])))
-        qps.append(ref.last_qp["in"])
+        if due:
+            py_qrqp.append(time.perf_counter() - t1)
+            qps.append(ref.last_qp["in"])
     print(f"Python reference replay: max |T_mpc(reference) - T_mpc(FMU)| = {dev:.2e} N.m")
     direct = direct_c_timing(qps, P.N, args.repeats)
     mins, meds = direct[:, 0] * 1e6, direct[:, 1] * 1e6

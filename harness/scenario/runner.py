@@ -54,6 +54,9 @@ class Built:
     parameters: dict[str, dict[str, float]]
     #: None, or how the controller talks to the steering wheel (e.g. "virtual CAN bus ...")
     link: str | None = None
+    #: N m s/rad, LoHA haptic damping the wheel closes itself (CAN link: B_loha moved out of
+    #: the controller, which sees the wheel only every 10 ms frame)
+    wheel_damping: float = 0.0
 
 
 @dataclass
@@ -117,7 +120,8 @@ def _plant_parameters(sc: Scenario, fmu_name: str, md: Any, base: Mapping[str, f
 
 
 def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
-                 portmaps: Mapping[str, Path] | None = None) -> Built:
+                 portmaps: Mapping[str, Path] | None = None,
+                 wheel_side_damping: bool = False) -> Built:
     """Units, connections and rates of the closed loop of ``sc``.
 
     ``fmu_paths`` / ``portmaps`` map a model name (Vehicle, Steering, SharedController) to its
@@ -166,6 +170,11 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
         if name not in known:
             raise ScenarioError(f"{sc.path}: controller.parameters.{name}: unknown parameter "
                                 f"of SharedController.fmu; it has {', '.join(sorted(known))}")
+    wheel_damping = 0.0
+    if wheel_side_damping:  # the controller's B_loha is closed by the wheel instead
+        start = {v.name: v.start for v in ctl_md.modelVariables}.get("B_loha")
+        wheel_damping = float(ctl_params.get("B_loha", start if start is not None else 0.0))
+        ctl_params["B_loha"] = 0.0
     n_prev, ts_prev = _preview_grid(ctl_md)
     ts_ctrl = float(ctl_md.defaultExperiment.stepSize)
     if abs(rates["controller"] - ts_ctrl) > 1e-12:
@@ -217,7 +226,7 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
         p = Path(fmu_paths[model])
         fmus_info[model] = {"path": str(p), "sha256": _sha256(p), "guid": unit.guid}
     params = {"Vehicle": veh_params, "Steering": ste_params, "SharedController": ctl_params}
-    return Built(system, fmus_info, params)
+    return Built(system, fmus_info, params, wheel_damping=wheel_damping)
 
 
 def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
@@ -233,7 +242,7 @@ def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     from harness.cosim.master import Master, SimulationError
     from harness.cosim.recorder import Recorder
 
-    built = build_system(sc, fmu_paths, portmaps)
+    built = build_system(sc, fmu_paths, portmaps, wheel_side_damping=can_link)
     buses: tuple[Any, ...] = ()
     if can_link:
         import uuid
@@ -244,8 +253,10 @@ def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
 
         channel = f"scmil-{uuid.uuid4().hex[:12]}"  # private to this run
         buses = tuple(can.Bus(interface="virtual", channel=channel) for _ in range(2))
-        built.system = insert_can_link(built.system, *buses).system
-        built.link = f"CAN (python-can virtual bus {channel!r}, harness/can/scmil.dbc)"
+        built.system = insert_can_link(built.system, *buses,
+                                       wheel_damping=built.wheel_damping).system
+        built.link = (f"CAN (python-can virtual bus {channel!r}, harness/can/scmil.dbc); LoHA "
+                      f"damping {built.wheel_damping:g} N.m.s/rad closed by the wheel at 1 kHz")
     rec = Recorder(interval=sc.record_step)
     error = None
     t0 = _time.perf_counter()

@@ -81,6 +81,14 @@ class DriverParams:
       (from the nominal vehicle/steering parameters; a human learns them): ratio 15, wheelbase
       lf + lr = 2.68 m, understeer gradient m/L*(lr/Cf - lf/Cr) = 0.0018 rad/(m/s^2),
       aligning torque per lateral acceleration trail/ratio * m*lr/L = 2.5 N·m/(m/s^2).
+
+    The bundled scenarios override some of these to drive as the paper's drivers did (issue 11;
+    table in docs/architecture.md, Scenarios): S1's determined driver ``lc_duration`` 2.0 s
+    (path peak ay W pi^2/(2 T^2) = 4.3 m/s^2; lane changes of 1.5-3 s are the brisk end of
+    Toledo & Zohar's distribution); S2/S3's ``lc_duration`` 3.0 s (path peak 1.9 m/s^2, the
+    paper's |ay| ~ 2 m/s^2), ``preview_time`` 1.3 s (within the 0.5-1.5 s above) and ``K_arm``
+    18 N·m/rad (relaxed arms, the lower end of Pick & Cole's range), for the paper's ~5 N·m of
+    effort over a short period.
     """
 
     preview_time: float = 1.0
