@@ -70,5 +70,5 @@ def test_the_damped_spring_needs_the_fast_loop() -> None:
     assert fast.phase_margin_deg >= 45 and fast.gain_margin >= 2 and fast.damping >= 0.9
     assert slow.damping < 0.4 and slow.phase_margin_deg < 45
     sec = check_loha_margins()
-    judged = [r for r in sec.rows if r.status != "n/a"]
-    assert len(judged) == 3 and all(r.status == "pass" for r in judged)
+    assert [r.id for r in sec.rows] == ["LOHA-PM", "LOHA-GM", "LOHA-ZETA"]
+    assert all(r.status == "pass" for r in sec.rows) and "100 Hz" in sec.description

@@ -43,7 +43,8 @@ def rendered(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, str]
 def test_prints_where_the_report_is(rendered: tuple[Path, Path, str]) -> None:
     _, out, printed = rendered
     assert f"report: {out / 'report.html'}" in printed
-    assert "overtake_high_risk: 6/7 requirements passed (failed: S1-LOSA-MIN)" in printed
+    n = len(ids_for_scenario("overtake_high_risk"))
+    assert f"overtake_high_risk: {n - 1}/{n} requirements passed (failed: S1-INTENTION)" in printed
     assert "not covered by these results: LK-EY" in printed
 
 
@@ -63,7 +64,13 @@ def test_html_has_every_requirement_with_its_verdict(rendered: tuple[Path, Path,
     assert seen["LK-EY"] == "N/A"  # scenario not in these results, still listed
     # the requirement text and its limit are shown
     text = doc.text_content()
-    assert cat["S1-TASSIST-PEAK"].text in text and "between 8 and 15 N·m" in text
+    assert cat["S1-TASSIST-PEAK"].text in text and "between 8.5 and 11.5 N·m" in text
+    # the reproduction-of-the-paper table: the paper's value, the band, the deviation
+    rows = doc.xpath("//section[@id='reproduction']//tr[td]")
+    ids = {r.xpath("./td")[0].text_content().strip() for r in rows}
+    assert {"S1-TASSIST-PEAK", "S1-AY", "S2-TDRIVER", "S2-AY"} <= ids
+    assert "LK-EY" not in ids  # the project's own requirement, not the paper's
+    assert "Reproduction of the paper" in text
 
 
 def test_verdicts_come_before_plots_and_images_decode(rendered: tuple[Path, Path, str]) -> None:
@@ -126,7 +133,8 @@ def test_junit_schema_rejects_malformed_reports(tmp_path: Path) -> None:
 def test_summary_json(rendered: tuple[Path, Path, str]) -> None:
     _, out, _ = rendered
     data = json.loads((out / "summary.json").read_text(encoding="utf-8"))
-    assert data["passed"] is False and data["not_covered"] == ["LK-EY"]
+    not_run = ids_for_scenario("lane_keep_curve") + ids_for_scenario("hands_off_lane_keep")
+    assert data["passed"] is False and data["not_covered"] == not_run
     assert set(data["scenarios"]) == set(STEMS)
     sc = data["scenarios"]["overtake_low_risk"]
     assert sc["metrics"]["losa_final"] == 0.05

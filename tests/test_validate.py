@@ -47,7 +47,8 @@ def test_all_checks_run_and_pass(report: tuple[int, str, Path]) -> None:
                    "PLANT-VEH-STEP", "PLANT-VEH-LIMIT", "PLANT-VEH-BRAKE", "PLANT-STE-STEP",
                    "PLANT-STE-NONLIN",
                    "CTRL-T_assist", "CTRL-LoSA", "DET-PLANT", "DET-SCENARIO", "CONV-ORDER",
-                   "CONV-ERROR-1MS", "CONV-LOOP-ORDER", "CONV-LOOP-1MS"):
+                   "CONV-ERROR-1MS", "CONV-LOOP-ORDER", "CONV-LOOP-1MS", "LOHA-PM", "LOHA-GM",
+                   "LOHA-ZETA"):
         assert needed in ids
     assert f"report: {out / 'validation.html'}" in printed
 

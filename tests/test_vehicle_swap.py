@@ -40,7 +40,8 @@ def test_swapped_vehicle_keeps_the_lane(tp_fmu: Path, tmp_path: Path,
     rc, res = _run(tmp_path, "--fmu", f"Vehicle={tp_fmu}", "--portmap", f"Vehicle={PORTMAP}")
     assert rc == 0
     metrics = json.loads((res / "metrics.json").read_text())
-    assert metrics["passed"] and [v["id"] for v in metrics["verdicts"]] == ["LK-EY"]
+    assert metrics["passed"] and [v["id"] for v in metrics["verdicts"]] == [
+        "LK-EY", "LK-MPC-FEASIBLE", "LK-MPC-SOLVE-TIME"]
     run = json.loads((res / "run.json").read_text())
     assert run["fmus"]["Vehicle"]["path"] == str(tp_fmu)
     # the loop really ran on the other plant: same road, visibly different response

@@ -73,28 +73,29 @@ def _fmt(x: float, unit: str = "") -> str:
 
 
 def check_loha_margins() -> Section:
-    """Validation section: margins at 100 Hz (reported) and at the FMU's Ts_ctrl (judged)."""
+    """Validation section: margins at the FMU's Ts_ctrl (judged); the same law closed at the
+    old 100 Hz is given in the description for comparison."""
     params = load_params()
     values = params.values
+    m = margins(values, params.Ts_ctrl)
+    tag = f"{1 / params.Ts_ctrl:.0f} Hz"
     rows = []
-    for h, judged in ((0.01, False), (params.Ts_ctrl, True)):
-        m = margins(values, h)
-        tag = f"{1 / h:.0f} Hz"
-        for rid, text, val, lim, unit in (
-                ("PM", "phase margin", m.phase_margin_deg, PM_MIN_DEG, "deg"),
-                ("GM", "gain margin (factor)", m.gain_margin, GM_MIN, ""),
-                ("ZETA", "closed-loop damping ratio", m.damping, ZETA_MIN, "")):
-            ok = val >= lim
-            rows.append(Row(
-                id=f"LOHA-{rid}-{tag.replace(' ', '')}",
-                text=f"LoHA loop at LoHA = 1, closed at {tag}: {text}",
-                measured=_fmt(val, unit), limit=f"≥ {_fmt(lim, unit)}" if judged else "reported",
-                status=("pass" if ok else "fail") if judged else "n/a",
-                reason="" if judged else "the old 100 Hz loop, for comparison (not judged)",
-                evidence=f"crossover {m.crossover:.3g} rad/s; python-control stability_margins"))
+    for rid, text, val, lim, unit in (
+            ("PM", "phase margin", m.phase_margin_deg, PM_MIN_DEG, "deg"),
+            ("GM", "gain margin (factor)", m.gain_margin, GM_MIN, ""),
+            ("ZETA", "closed-loop damping ratio", m.damping, ZETA_MIN, "")):
+        rows.append(Row(
+            id=f"LOHA-{rid}", text=f"LoHA loop at LoHA = 1, closed at {tag}: {text}",
+            measured=_fmt(val, unit), limit=f"≥ {_fmt(lim, unit)}",
+            status="pass" if val >= lim else "fail",
+            reason="" if val >= lim else f"measured {_fmt(val, unit)}",
+            evidence=f"crossover {m.crossover:.3g} rad/s; python-control stability_margins"))
     J, B, K, K_max, B_add = loop_gains(values)
+    slow = margins(values, 0.01)
     return Section(
         anchor="loha-margins", title="LoHA loop margins", rows=rows,
         description=(f"Column J = {J:g} kg m², B = {B:g} N m s/rad, aligning K = {K:.3g} N m/rad; "
                      f"LoHA law K_max = {K_max:g} N m/rad, B_add = {B_add:.3g} N m s/rad; one step "
-                     "of delay + zero-order hold at the loop period."))
+                     f"of delay + zero-order hold at the loop period. For comparison, the same "
+                     f"law closed at 100 Hz: phase margin {_fmt(slow.phase_margin_deg, 'deg')}, "
+                     f"gain margin {_fmt(slow.gain_margin)}, damping ratio {_fmt(slow.damping)}."))

@@ -41,7 +41,8 @@ from reports.junit import Case, Suite, write_junit
 DEFAULT_OUT = REPO / "results" / "validation"
 
 
-DETERMINISM_SCENARIO = REPO / "harness" / "scenario" / "scenarios" / "overtake_high_risk.toml"
+# S2: its lane change starts at ~2 s (S1 keeps its lane for the paper's first 16 s)
+DETERMINISM_SCENARIO = REPO / "harness" / "scenario" / "scenarios" / "overtake_low_risk.toml"
 
 
 def run_checks(scenario: Path | None = DETERMINISM_SCENARIO, duration: float | None = None,
