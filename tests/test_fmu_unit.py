@@ -234,25 +234,74 @@ def test_failing_fmu_mid_run_keeps_results_and_commands_safe_state(fmu_paths):
     assert ste.assist_after_safe == 0.0 and ste.terminated
 
 
-def test_integer_outputs_are_read_in_port_order(fmu_paths):
-    if "SharedController" not in fmu_paths:
-        pytest.skip("SharedController FMU not built")
-    ctrl = FmuUnit(fmu_paths["SharedController"], name="ctrl", step_size=0.01)
-    names = [p.name for p in ctrl.outputs]
-    ints = [i for i, n in enumerate(names) if n in ("mpc_status", "mpc_iterations")]
-    assert len(ints) == 2
-    ctrl.initialize(0.0)
+MIXED_TOML = """
+[model]
+name = "Mixed"
+default_step = 0.01
+
+[[variable]]
+name = "u"
+causality = "input"
+start = 0.0
+
+[[variable]]
+name = "a"
+causality = "output"
+
+[[variable]]
+name = "n"
+causality = "output"
+type = "Integer"
+
+[[variable]]
+name = "b"
+causality = "output"
+
+[[variable]]
+name = "m"
+causality = "output"
+type = "Integer"
+"""
+
+MIXED_C = """
+#include "scmil_model.h"
+#include "variables.h"
+const size_t scmil_model_state_size = sizeof(double);
+static void out(ScmilContext *c) {
+    c->v[VR_a] = 2.0 * c->v[VR_u]; c->v[VR_n] = 3; c->v[VR_b] = -c->v[VR_u]; c->v[VR_m] = 7;
+}
+int scmil_model_initialize(ScmilContext *c, double t0) { (void)t0; out(c); return 0; }
+int scmil_model_update_outputs(ScmilContext *c) { out(c); return 0; }
+int scmil_model_do_step(ScmilContext *c, double t, double h) { (void)t; (void)h; out(c); return 0; }
+"""
+
+
+def test_integer_outputs_are_read_in_port_order(tmp_path):
+    """Real and Integer outputs interleaved (a small FMU built here: the project's own FMUs
+    have only Real outputs since the controller's mpc_status became Real, issue 11)."""
+    from fmus.build import build_fmu
+    from fmus.spec import FmuSpec
+
+    (tmp_path / "variables.toml").write_text(MIXED_TOML)
+    (tmp_path / "model.c").write_text(MIXED_C)
+    path = build_fmu(FmuSpec(name="Mixed", variables=tmp_path / "variables.toml",
+                             sources=[tmp_path / "model.c"]), tmp_path / "out")
+    unit = FmuUnit(path, name="mixed", step_size=0.01)
+    names = [p.name for p in unit.outputs]
+    assert names == ["a", "n", "b", "m"]
+    ints = [1, 3]
+    unit.initialize(0.0)
     try:
-        ctrl.set_inputs([p.start for p in ctrl.inputs])
-        ctrl.step(0.0, 0.01)
-        y = ctrl.get_outputs()
-        fmu = ctrl._fmu
-        md = ctrl.model_description
-        vr = {v.name: v.valueReference for v in md.modelVariables}
+        unit.set_inputs([1.5])
+        unit.step(0.0, 0.01)
+        y = unit.get_outputs()
+        fmu = unit._fmu
+        vr = {v.name: v.valueReference for v in unit.model_description.modelVariables}
         direct_int = fmu.getInteger([vr[names[i]] for i in ints])
         direct_real = fmu.getReal([vr[n] for i, n in enumerate(names) if i not in ints])
     finally:
-        ctrl.terminate()
-    assert len(y) == len(names)
+        unit.terminate()
+    assert not unit.kernel_capable()  # Integer ports: the fast path leaves this unit alone
+    assert list(y) == [3.0, 3.0, -1.5, 7.0]
     assert [y[i] for i in ints] == [float(v) for v in direct_int]
     assert [v for i, v in enumerate(y) if i not in ints] == direct_real
