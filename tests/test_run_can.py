@@ -36,7 +36,7 @@ def test_high_risk_over_can_meets_its_requirements(built_fmus, tmp_path: Path) -
     assert failed <= {"S1-TASSIST-PEAK", "S1-OMEGA-PEAK"}, failed
     assert m_can["metrics"]["omega_abs_max_released"] <= 1.5 + 0.3
     # frames flowed the whole run, none lost or corrupt, no fault ramp
-    assert ts["can_rx_frames"][-1] > 2 * 14.0 / 0.01 * 0.95  # two wheel frames every 10 ms
+    assert ts["can_rx_frames"][-1] > 2 * 28.0 / 0.01 * 0.95  # two wheel frames every 10 ms, 28 s
     assert ts["can_rx_errors"].max() == 0 and ts["can_fault"].max() == 0
     # the bus adds a cycle of latency each way, nothing more: the loop behaves like the direct one
     # (against a direct loop whose controller steps at 1 kHz: t_assist 11.6 vs 10.8 N·m measured;
