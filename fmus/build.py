@@ -37,7 +37,6 @@ from pathlib import Path
 
 from fmus import modeldesc
 from fmus.spec import FmuSpec
-from harness.errors import cli_message
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 REPO_ROOT = PACKAGE_DIR.parent
@@ -501,8 +500,8 @@ def main(argv: list[str] | None = None) -> int:
             built = ensure_built(args.only, args.out, variant)
         else:
             built = build_all(args.out, args.only, variant)
-    except (BuildError, modeldesc.ModelDescriptionError) as e:
-        print(cli_message(e), file=sys.stderr)
+    except BuildError as e:  # a failed build (compiler, validation), not a bad input: exit 1
+        print(f"scmil build: failed: {e}", file=sys.stderr)
         return 1
     for name, path in built.items():
         print(f"{name}: {path}")

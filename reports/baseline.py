@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.errors import cli_message
+from harness.inputs import finite_signals, read_json
+from harness.outputs import atomic_path
 from reports.regress import (
-    INPUT_ERRORS,
     REPO_BASELINES,
     RegressError,
     Tolerances,
@@ -36,18 +36,36 @@ def _downsample(result: Series, tols: Tolerances, source: Path) -> Series:
     if missing:
         raise RegressError(f"{source}: signal(s) {', '.join(missing)} named in "
                            f"{tols.path.name} are not in the results")
+    # a baseline is a reference: no NaN at all, inf only where a clip handles it (ttc_left)
+    finite_signals(result, str(source), RegressError, names=list(tols.signals),
+                   allow_inf=[n for n, t in tols.signals.items() if t.clip is not None])
     return downsample(result, tols)
+
+
+def _check_completed(folder: Path) -> None:
+    """A baseline is only made from a run that completed (run.json says so)."""
+    run = read_json(folder / "run.json", "results file", RegressError)
+    if run.get("completed") is False or run.get("error"):
+        raise RegressError(f"the run did not complete ({run.get('error') or 'no reason'}); "
+                           "a baseline is only made from a complete run",
+                           where=f"{folder / 'run.json'}: completed")
 
 
 def update(results_dir: str | Path, baselines: str | Path = REPO_BASELINES,
            tolerances: str | Path | None = None) -> list[str]:
     """Write the baselines; returns the printed lines (what changed)."""
+    from harness.outputs import prepare_out_dir
+
     baselines = Path(baselines)
     tols = load_tolerances(tolerances or baselines / "tolerances.toml")
+    prepare_out_dir(baselines, "--baselines")
     lines = []
-    for folder in scenario_folders(results_dir):
+    news = {}
+    for folder in scenario_folders(results_dir):  # every input checked before any write
+        _check_completed(folder)
         csv = folder / "timeseries.csv"
-        new = _downsample(read_timeseries(csv), tols, csv)
+        news[folder] = _downsample(read_timeseries(csv), tols, csv)
+    for folder, new in news.items():
         path = baseline_path(baselines, folder.name)
         if path.is_file():
             try:
@@ -71,7 +89,8 @@ def update(results_dir: str | Path, baselines: str | Path = REPO_BASELINES,
                     lines.append(f"  {name:<16} {moved}")
         else:
             lines.append(f"{folder.name}: new baseline {path}")
-        write_timeseries(path, new, digits=7)
+        with atomic_path(path) as tmp:
+            write_timeseries(tmp, new, digits=7)
         lines.append(f"  wrote {len(new['time'])} rows x {len(tols.signals)} signals at "
                      f"{tols.rate_hz:g} Hz")
     return lines
@@ -82,11 +101,7 @@ def main(argv: list[str] | None = None) -> int:
                                  description=__doc__.splitlines()[0])
     add_input_arguments(ap)
     args = ap.parse_args(argv)
-    try:
-        lines = update(args.results, args.baselines, args.tolerances)
-    except INPUT_ERRORS as exc:
-        print(cli_message(exc), file=sys.stderr)
-        return 2
+    lines = update(args.results, args.baselines, args.tolerances)
     print("\n".join(lines))
     return 0
 

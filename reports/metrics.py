@@ -23,6 +23,18 @@ Series = Mapping[str, np.ndarray]
 #: a MPC status different from this means the solve failed (controller FMU contract)
 MPC_OK = 0.0
 
+#: every metric :func:`compute_metrics` can measure (a catalogue may name only these;
+#: tests/test_metrics.py checks this set against a full run's keys)
+METRIC_NAMES: frozenset[str] = frozenset({
+    "t_intention", "t_release", "t_return", "window_start",
+    "t_assist_abs_max", "t_driver_abs_max", "ay_abs_max", "e_y_abs_max",
+    "e_y_abs_final", "left_lane_offset_final", "e_y_abs_max_settled", "recovery_time_0p3",
+    "min_clearance_left", "min_clearance_min",
+    "losa_min", "losa_final", "losa_initial", "losa_max_rise", "losa_rise_after_manual",
+    "losa_mid_duration", "losa_step_duration", "losa_transition_duration",
+    "loha_max", "loha_rise_time", "mpc_failed_steps",
+})
+
 
 def _edge(
     t: np.ndarray,

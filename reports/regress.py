@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,12 +22,18 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
-from harness.errors import UserError, cli_message
+from harness.errors import UserError
+from harness.inputs import check_size, number, pair, read_toml, table
+from harness.outputs import atomic_path
 from reports.results import ResultsError, scenario_folders
 from reports.timeseries import Series, TimeSeriesError, read_timeseries, resample
 
 REPO_BASELINES = Path(__file__).resolve().parent.parent / "tests" / "baselines"
 _TOL_KEYS = {"abs", "rel", "time", "clip", "unit", "why"}
+#: limits of a tolerance file (docs/architecture.md, "Errors"): sampling rate, tube half-widths
+MAX_RATE_HZ = 10_000.0
+MIN_TIME_TOL = 1e-4  # s: a non-zero time tolerance below this would need a huge tube grid
+MAX_TIME_TOL = 60.0  # s
 
 
 class RegressError(UserError):
@@ -56,27 +61,27 @@ class Tolerances:
 
 
 def _num(value: object, where: str, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise RegressError(f"{where}: expected a finite number, got {value!r}")
-    if value < 0 or (positive and value == 0):
-        raise RegressError(f"{where}: must be {'> 0' if positive else '>= 0'}, got {value}")
-    return float(value)
+    if value is None:
+        raise RegressError("missing (required)", where=where)
+    v = number(value, where, RegressError)
+    if v < 0 or (positive and v == 0):
+        raise RegressError(f"must be {'> 0' if positive else '>= 0'}, got {value}", where=where)
+    return v
 
 
 def load_tolerances(path: str | Path) -> Tolerances:
     """Read ``tolerances.toml``: ``rate_hz``, ``[default]`` widths, one ``[signals.NAME]`` each."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise RegressError(f"tolerances file not found: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise RegressError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, "tolerances file", RegressError)
     unknown = sorted(set(data) - {"rate_hz", "default", "signals"})
     if unknown:
         raise RegressError(f"{path}: unknown key(s) {', '.join(unknown)}")
     rate = _num(data.get("rate_hz"), f"{path}: rate_hz", positive=True)
-    default = data.get("default", {})
+    if rate > MAX_RATE_HZ:
+        raise RegressError(f"out of range: {rate:g} Hz must be <= {MAX_RATE_HZ:g} Hz",
+                           where=f"{path}: rate_hz")
+    default = table(data.get("default", {}), f"{path}: default", _TOL_KEYS,
+                    error=RegressError)
     signals = data.get("signals")
     if not isinstance(signals, dict) or not signals:
         raise RegressError(f"{path}: no [signals.NAME] tables")
@@ -94,15 +99,23 @@ def load_tolerances(path: str | Path) -> Tolerances:
                 raise RegressError(f"{where}: missing {key!r} (and no [default] {key})")
         clip = merged.get("clip")
         if clip is not None:
-            if not isinstance(clip, list) or len(clip) != 2:
-                raise RegressError(f"{where}: clip must be [low, high]")
-            clip = (_num(clip[0], f"{where}.clip"), _num(clip[1], f"{where}.clip"))
+            clip = pair(clip, f"{where}.clip", RegressError)
+            if clip[0] == clip[1]:
+                raise RegressError(f"[{clip[0]:g}, {clip[1]:g}]: low must be below high "
+                                   "(everything would compare equal)", where=f"{where}.clip")
+        for key in ("unit", "why"):
+            if key in merged and not isinstance(merged[key], str):
+                raise RegressError(f"expected a string, got {merged[key]!r}",
+                                   where=f"{where}.{key}")
         tol = Tolerance(abs=_num(merged["abs"], f"{where}.abs"),
                         rel=_num(merged["rel"], f"{where}.rel"),
                         time=_num(merged["time"], f"{where}.time"), clip=clip,
                         unit=str(merged.get("unit", "")))
         if tol.abs == 0 and tol.rel == 0:
             raise RegressError(f"{where}: abs and rel are both 0 (a tube of zero width)")
+        if tol.time and not MIN_TIME_TOL <= tol.time <= MAX_TIME_TOL:
+            raise RegressError(f"out of range: {tol.time:g} s must be 0 or in "
+                               f"[{MIN_TIME_TOL:g}, {MAX_TIME_TOL:g}] s", where=f"{where}.time")
         out[name] = tol
     return Tolerances(path=path, rate_hz=rate, signals=out)
 
@@ -114,6 +127,8 @@ def tube(t_ref: np.ndarray, y_ref: np.ndarray, tol: Tolerance
     dt_ref = float(np.min(np.diff(t_ref)))
     dt = min(dt_ref, tol.time / 4) if tol.time > 0 else dt_ref
     n = int(math.ceil((t_ref[-1] - t_ref[0]) / dt)) + 1
+    check_size(n, 3, "tube", f"the tube grid (time tolerance {tol.time:g} s over "
+               f"{t_ref[-1] - t_ref[0]:g} s)", RegressError)
     t_band = np.linspace(t_ref[0], t_ref[-1], n)
     y_band = np.interp(t_band, t_ref, y_ref)
     size = 2 * int(round(tol.time / (t_band[1] - t_band[0]))) + 1 if n > 1 else 1
@@ -153,8 +168,17 @@ class SignalVerdict:
 def _prepare(y: np.ndarray, tol: Tolerance) -> np.ndarray:
     y = np.asarray(y, dtype=float)
     if tol.clip is not None:
-        y = np.clip(np.where(np.isnan(y), tol.clip[1], y), *tol.clip)
+        y = np.clip(y, *tol.clip)  # inf is clipped (ttc_left when free); NaN stays NaN
     return y
+
+
+def first_nan(t: np.ndarray, y: np.ndarray) -> str | None:
+    """``"NaN at t = ... s (n samples)"`` when ``y`` has NaN, else None."""
+    bad = np.isnan(y)
+    if not bad.any():
+        return None
+    k = int(np.argmax(bad))
+    return f"NaN at t = {float(t[k]):.6g} s ({int(bad.sum())} sample(s)): never a pass"
 
 
 def compare_signal(scenario: str, signal: str, t: np.ndarray, y: np.ndarray,
@@ -165,6 +189,9 @@ def compare_signal(scenario: str, signal: str, t: np.ndarray, y: np.ndarray,
     if not np.all(np.isfinite(y_ref)):
         return SignalVerdict(passed=False, reason="baseline has non-finite values "
                              "(give the signal a clip in tolerances.toml)", **common)
+    nan = first_nan(t, y)
+    if nan:
+        return SignalVerdict(passed=False, reason=f"result has {nan}", **common)
     if t[-1] < t_ref[-1] - 1e-9 or t[0] > t_ref[0] + 1e-9:
         return SignalVerdict(passed=False, reason=f"result covers {t[0]:g}..{t[-1]:g} s, the "
                              f"baseline {t_ref[0]:g}..{t_ref[-1]:g} s (run cut short?)",
@@ -213,6 +240,9 @@ def downsample(result: Series, tols: Tolerances, signals: list[str] | None = Non
     unchanged toolchain reproduces its baseline exactly."""
     names = list(tols.signals) if signals is None else signals
     sub = {"time": result["time"], **{s: result[s] for s in names}}
+    t = np.asarray(result["time"], dtype=float)
+    check_size((t[-1] - t[0]) * tols.rate_hz + 1, len(names) + 1, f"{tols.path}: rate_hz",
+               f"sampling {t[-1] - t[0]:g} s at {tols.rate_hz:g} Hz", RegressError)
     return resample(sub, tols.rate_hz)
 
 
@@ -243,7 +273,7 @@ def regress(results_dir: str | Path, baselines: str | Path = REPO_BASELINES,
             raise RegressError(f"no baseline for scenario {folder.name!r} ({bpath}); create it "
                                f"with 'scmil baseline update {results_dir}'")
         csv = folder / "timeseries.csv"
-        if not csv.is_file():
+        if not csv.exists():
             raise ResultsError(f"{folder}: missing timeseries.csv")
         verdicts[folder.name] = compare_scenario(folder.name, read_timeseries(csv),
                                                  read_baseline(bpath, tols), tols)
@@ -257,7 +287,8 @@ def _write_junit(path: Path, verdicts: Mapping[str, list[SignalVerdict]]) -> Non
         Case(name=v.signal, classname=f"scmil.regress.{stem}",
              status="pass" if v.passed else "fail", message=v.line().strip(),
              details=v.line().strip()) for v in vs]) for stem, vs in verdicts.items()]
-    write_junit(path, suites, name="scmil regress")
+    with atomic_path(path) as tmp:
+        write_junit(tmp, suites, name="scmil regress")
 
 
 #: what can go wrong reading results, baselines or tolerances (exit status 2, message printed)
@@ -277,11 +308,13 @@ def main(argv: list[str] | None = None) -> int:
     add_input_arguments(ap)
     ap.add_argument("--junit", type=Path, help="also write the verdicts as JUnit XML here")
     args = ap.parse_args(argv)
-    try:
-        verdicts = regress(args.results, args.baselines, args.tolerances)
-    except INPUT_ERRORS as exc:
-        print(cli_message(exc), file=sys.stderr)
-        return 2
+    if args.junit is not None:  # checked before any work
+        from harness.outputs import prepare_out_dir
+        if args.junit.is_dir():
+            raise RegressError("is a folder; give the JUnit XML file to write",
+                               where=f"--junit {args.junit}")
+        prepare_out_dir(args.junit.parent, "--junit")
+    verdicts = regress(args.results, args.baselines, args.tolerances)
     failed: dict[str, list[str]] = {}
     for stem, vs in verdicts.items():
         n_ok = sum(v.passed for v in vs)

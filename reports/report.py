@@ -19,18 +19,12 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from harness.errors import cli_message
+from harness.outputs import atomic_path, atomic_write_text, prepare_out_dir
 from reports.figures import LANE_WIDTH, plot_birds_eye, plot_figure4
 from reports.html import Image, Row, Section, flatten, render_html, write_html
 from reports.junit import Case, Suite, write_junit
-from reports.requirements import (
-    CatalogueError,
-    Requirement,
-    UnknownRequirementError,
-    load_catalogue,
-)
-from reports.results import ResultsError, ScenarioResult, load_results
-from reports.timeseries import TimeSeriesError
+from reports.requirements import Requirement, load_catalogue
+from reports.results import ScenarioResult, load_results
 
 NOT_RECORDED = "not recorded"
 
@@ -211,14 +205,16 @@ def write_report(results_dir: str | Path, out_dir: str | Path | None = None,
     uncovered = uncovered_section(results, cat)
     html = render_html("scmil V&V report", sections, subtitle=f"results {results_dir}",
                        extra=uncovered, words=("scenario", "requirement"))
-    out.mkdir(parents=True, exist_ok=True)
-    paths = {
-        "html": write_html(out / "report.html", html),
-        "junit": write_junit(out / "junit.xml", junit_suites(results, uncovered)),
-        "summary": out / "summary.json",
-    }
-    paths["summary"].write_text(json.dumps(summary(results, uncovered, results_dir), indent=2,
-                                           allow_nan=False), encoding="utf-8")
+    prepare_out_dir(out)
+    # everything rendered before anything is written; each file atomically (temporary + rename)
+    text = json.dumps(summary(results, uncovered, results_dir), indent=2, allow_nan=False)
+    paths = {"html": out / "report.html", "junit": out / "junit.xml",
+             "summary": out / "summary.json"}
+    with atomic_path(paths["html"]) as tmp:
+        write_html(tmp, html)
+    with atomic_path(paths["junit"]) as tmp:
+        write_junit(tmp, junit_suites(results, uncovered))
+    atomic_write_text(paths["summary"], text)
     return paths
 
 
@@ -230,13 +226,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--strict", action="store_true",
                     help="exit 1 when any requirement fails (default: 0 once written)")
     args = ap.parse_args(argv)
-    try:
-        cat = load_catalogue(args.catalogue)
-        paths = write_report(args.results, args.out, cat)
-        data = json.loads(paths["summary"].read_text(encoding="utf-8"))
-    except (ResultsError, TimeSeriesError, CatalogueError, UnknownRequirementError) as exc:
-        print(cli_message(exc), file=sys.stderr)
-        return 2
+    if args.out is not None:
+        prepare_out_dir(args.out)  # before any work
+    cat = load_catalogue(args.catalogue)
+    paths = write_report(args.results, args.out, cat)
+    data = json.loads(paths["summary"].read_text(encoding="utf-8"))
     for stem, sc in data["scenarios"].items():
         n = len(sc["verdicts"])
         ok = sum(v["passed"] for v in sc["verdicts"])

@@ -8,14 +8,15 @@ file, the requirement ID and the offending key, before anything is judged.
 
 from __future__ import annotations
 
+import difflib
 import math
-import tomllib
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 from harness.errors import UserError
+from harness.inputs import number, read_toml
 
 DEFAULT_CATALOGUE = Path(__file__).with_name("requirements.toml")
 
@@ -136,9 +137,17 @@ def _fmt(x: float) -> str:
 
 
 def _number(value: Any, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise CatalogueError(f"{where}: expected a number, got {value!r}")
-    return float(value)
+    return number(value, where, CatalogueError)  # finite: a NaN limit would never judge
+
+
+def _check_metric(name: str, label: str) -> None:
+    from reports.metrics import METRIC_NAMES
+
+    if name not in METRIC_NAMES:
+        close = difflib.get_close_matches(name, sorted(METRIC_NAMES), n=1, cutoff=0.6)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise CatalogueError(f"{label}: key 'metric': {name!r} is not a metric reports/"
+                             f"metrics.py measures{hint}; known: {', '.join(sorted(METRIC_NAMES))}")
 
 
 def _parse_requirement(entry: Any, index: int, path: Path) -> Requirement:
@@ -157,6 +166,7 @@ def _parse_requirement(entry: Any, index: int, path: Path) -> Requirement:
         if key in entry and (not isinstance(entry[key], str) or (key != "unit" and
                                                                   not entry[key].strip())):
             raise CatalogueError(f"{label}: key {key!r} must be a non-empty string")
+    _check_metric(entry["metric"], label)
     op = entry["op"]
     if op not in OPS:
         raise CatalogueError(f"{label}: key 'op' is {op!r}, expected one of {', '.join(OPS)}")
@@ -179,12 +189,7 @@ def _parse_requirement(entry: Any, index: int, path: Path) -> Requirement:
 def load_catalogue(path: str | Path | None = None) -> dict[str, Requirement]:
     """Read and validate a catalogue; returns requirements by ID, in file order."""
     path = Path(path) if path is not None else DEFAULT_CATALOGUE
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise CatalogueError(f"requirements catalogue not found: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CatalogueError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, "requirements catalogue", CatalogueError)
     unknown = sorted(set(data) - {"requirement"})
     if unknown:
         raise CatalogueError(f"{path}: unknown top-level key(s) {', '.join(map(repr, unknown))}")

@@ -7,7 +7,6 @@ truncated folder never turns into a half-written report.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -15,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.errors import UserError
+from harness.inputs import finite_signals, read_json
 from reports.requirements import (
     Requirement,
     Verdict,
@@ -26,6 +26,9 @@ from reports.requirements import (
 from reports.timeseries import read_timeseries
 
 REQUIRED_FILES = ("timeseries.csv", "metrics.json", "run.json")
+#: signals where inf has a meaning (no vehicle in the left lane: no time to collision); NaN in
+#: any signal, inf in any other, fails the scenario
+INF_MEANS_NONE = ("ttc_left",)
 
 
 class ResultsError(UserError):
@@ -41,6 +44,8 @@ class ScenarioResult:
     verdicts: list[Verdict]  # judged now against the catalogue
     run: dict[str, Any]
     notes: list[str] = field(default_factory=list)
+    #: a non-finite value in the recorded signals (named, with its first time): never a pass
+    series_error: str | None = None
 
     @property
     def timeseries(self) -> Path:
@@ -51,7 +56,7 @@ class ScenarioResult:
         """Why the run stopped early (run.json ``completed`` false or ``error``), else None."""
         if self.run.get("completed") is False or self.run.get("error"):
             return str(self.run.get("error") or "no reason recorded")
-        return None
+        return self.series_error
 
     @property
     def passed(self) -> bool:
@@ -76,13 +81,7 @@ def scenario_folders(results_dir: str | Path) -> list[Path]:
 
 
 def _read_json(path: Path) -> dict[str, Any]:
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise ResultsError(f"{path}: not valid JSON ({exc}); truncated file?") from None
-    if not isinstance(data, dict):
-        raise ResultsError(f"{path}: expected a JSON object, got {type(data).__name__}")
-    return data
+    return read_json(path, "results file", ResultsError)
 
 
 def _read_metrics(path: Path) -> tuple[dict[str, float], list[Verdict]]:
@@ -125,7 +124,13 @@ def load_scenario(folder: str | Path, catalogue: Mapping[str, Requirement] | Non
     if missing:
         raise ResultsError(f"{folder}: incomplete scenario results, missing "
                            f"{', '.join(missing)} (run interrupted?)")
-    read_timeseries(folder / "timeseries.csv")  # raises on a truncated/corrupt file
+    series = read_timeseries(folder / "timeseries.csv")  # raises on a truncated/corrupt file
+    try:
+        finite_signals(series, str(folder / "timeseries.csv"), ResultsError,
+                       allow_inf=INF_MEANS_NONE)
+        series_error = None
+    except ResultsError as exc:
+        series_error = str(exc)
     metrics, recorded = _read_metrics(folder / "metrics.json")
     run = _read_json(folder / "run.json")
     cat = load_catalogue() if catalogue is None else catalogue
@@ -149,8 +154,10 @@ def load_scenario(folder: str | Path, catalogue: Mapping[str, Requirement] | Non
         elif old.passed != v.passed or old.limit != v.limit or old.op != v.op:
             notes.append(f"{v.id}: the run recorded {'pass' if old.passed else 'fail'} against "
                          f"{old.limit_text()}; the current catalogue says {v.limit_text()}")
+    if series_error:
+        notes.append(series_error)
     return ScenarioResult(stem=folder.name, folder=folder, metrics=metrics, recorded=recorded,
-                          verdicts=verdicts, run=run, notes=notes)
+                          verdicts=verdicts, run=run, notes=notes, series_error=series_error)
 
 
 def load_results(results_dir: str | Path, catalogue: Mapping[str, Requirement] | None = None

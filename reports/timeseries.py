@@ -8,12 +8,14 @@ non-numbers, time not increasing) and names the file and line.
 from __future__ import annotations
 
 import csv
+import io
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from harness.errors import UserError
+from harness.inputs import MAX_SERIES_FILE_BYTES, read_text
 
 
 class TimeSeriesError(UserError):
@@ -26,9 +28,9 @@ Series = dict[str, np.ndarray]
 def read_timeseries(path: str | Path) -> Series:
     """Columns of ``path`` by name, as float arrays (``inf``/``nan`` text allowed)."""
     path = Path(path)
-    if not path.is_file():
-        raise TimeSeriesError(f"time series not found: {path}")
-    with path.open(newline="", encoding="utf-8") as f:
+    # file kind, size, UTF-8 checked
+    text = read_text(path, "time series", TimeSeriesError, MAX_SERIES_FILE_BYTES)
+    with io.StringIO(text, newline="") as f:
         reader = csv.reader(f)
         try:
             header = [h.strip() for h in next(reader)]

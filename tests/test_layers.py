@@ -16,22 +16,26 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 # what each room may import of the project (the room itself always); None = anything
+# leaves every room (and reports) may use: the error type, the input checks, safe output writing
+LEAVES = {"harness.errors", "harness.inputs", "harness.outputs"}
 HARNESS_ROOMS: dict[str, set[str]] = {
     "harness.errors": set(),
-    "harness.cosim": {"harness.errors", "fmus"},  # fmus: the compiler of the fast-path kernel
-    "harness.fmi": {"harness.errors", "harness.cosim"},
-    "harness.world": {"harness.errors", "harness.cosim"},
-    "harness.can": {"harness.errors", "harness.cosim"},
-    "harness.scenario": {"harness.errors", "harness.cosim", "harness.fmi", "harness.world",
-                         "harness.can", "reports", "fmus"},
-    "harness.validation": {"harness.errors", "harness.cosim", "harness.fmi", "harness.world",
-                           "harness.scenario", "reports", "fmus", "controller"},
+    "harness.inputs": {"harness.errors"},
+    "harness.outputs": {"harness.errors"},
+    "harness.cosim": LEAVES | {"fmus"},  # fmus: the compiler of the fast-path kernel
+    "harness.fmi": LEAVES | {"harness.cosim"},
+    "harness.world": LEAVES | {"harness.cosim"},
+    "harness.can": LEAVES | {"harness.cosim"},
+    "harness.scenario": LEAVES | {"harness.cosim", "harness.fmi", "harness.world",
+                                  "harness.can", "reports", "fmus"},
+    "harness.validation": LEAVES | {"harness.cosim", "harness.fmi", "harness.world",
+                                    "harness.scenario", "reports", "fmus", "controller"},
     "harness.commands": None,
     "harness.cli": {"harness.commands"},
 }
 PACKAGES: dict[str, set[str]] = {
-    # reports reads result folders and never runs a simulation: of harness only the error type
-    "reports": {"harness.errors"},
+    # reports reads result folders and never runs a simulation: of harness only the leaves
+    "reports": LEAVES,
     "controller": {"fmus"},  # the FMU spec type its code generation hands to the build
     "fmus": {"harness.errors", "controller"},  # controller: codegen at build time
 }

@@ -8,7 +8,6 @@ Errors name the file and the key.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,6 +16,7 @@ from typing import Any
 import can
 
 from harness.errors import UserError
+from harness.inputs import read_toml
 
 DEFAULT_CONFIG = Path(__file__).with_name("config.toml")
 
@@ -115,13 +115,7 @@ _KEYS = {
 def load_config(path: str | Path = DEFAULT_CONFIG) -> BridgeConfig:
     """Read a bridge configuration TOML (format: ``harness/can/config.toml``)."""
     path = Path(path)
-    try:
-        with path.open("rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise CanConfigError(f"CAN config {path} does not exist") from None
-    except tomllib.TOMLDecodeError as e:
-        raise CanConfigError(f"CAN config {path}: not valid TOML: {e}") from e
+    data = read_toml(path, "CAN config", CanConfigError)
     problems = [f"unknown section [{s}]" for s in data if s not in _KEYS]
     for sec in ("bridge", "supervision"):
         for key in data.get(sec, {}):

@@ -19,9 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from harness.cosim.system import ConfigError
-from harness.errors import cli_message
-from harness.scenario import ScenarioError, load_scenario
+from harness.scenario import load_scenario
 
 DEFAULT = ("overtake_high_risk", "overtake_low_risk", "overtake_return", "lane_keep_curve",
            "overtake_low_risk_manual")
@@ -33,20 +31,23 @@ def bench(stems: list[str], repeat: int, fmu_over: dict[str, Path] | None = None
     from fmus.build import ensure_built
     from harness.scenario.runner import FMU_MODELS, simulate_scenario
 
+    scenarios = [load_scenario(stem) for stem in stems]  # every file checked before work
     fmu_over = fmu_over or {}
     own = [m for m in FMU_MODELS if m not in fmu_over]
     fmus = {**(ensure_built(own) if own else {}), **fmu_over}
     rows = []
-    for stem in stems:
-        sc = load_scenario(stem)
+    for sc in scenarios:
         walls, totals = [], []
         for _ in range(repeat):
             t0 = time.perf_counter()
             _, _, error, wall = simulate_scenario(sc, fmus, portmaps=portmaps)
             totals.append(time.perf_counter() - t0)
-            if error:
-                raise RuntimeError(f"{stem}: run failed: {error}")
+            if error:  # a failing run has no meaningful timing: reported, the others go on
+                rows.append({"scenario": sc.stem, "error": error})
+                break
             walls.append(wall)
+        if len(walls) < repeat:
+            continue
         med = statistics.median(walls)
         rows.append({"scenario": sc.stem, "simulated_s": sc.duration,
                      "plant_step_s": sc.rates["plant"], "wall_median_s": med,
@@ -71,14 +72,15 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--repeat must be >= 1")
     from harness.commands.run import _model_paths
 
-    try:
-        fmu_over = _model_paths(args.fmu, "--fmu")
-        rows = bench(args.scenarios, args.repeat, fmu_over, _model_paths(args.portmap, "--portmap"))
-        for model, path in fmu_over.items():
-            print(f"{model}: {path}")
-    except (ScenarioError, ConfigError) as e:
-        print(cli_message(e), file=sys.stderr)
-        return 2
+    if args.json is not None:
+        from harness.outputs import prepare_out_dir
+        prepare_out_dir(args.json.parent, "--json")
+    fmu_over = _model_paths(args.fmu, "--fmu")
+    rows = bench(args.scenarios, args.repeat, fmu_over, _model_paths(args.portmap, "--portmap"))
+    for model, path in fmu_over.items():
+        print(f"{model}: {path}")
+    failed = [r for r in rows if "error" in r]
+    rows = [r for r in rows if "error" not in r]
     print(f"{'scenario':<26} {'sim [s]':>8} {'wall med [s]':>13} {'min':>7} {'max':>7} "
           f"{'setup [s]':>10} {'x real time':>12}")
     for r in rows:
@@ -91,9 +93,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"goal: {GOAL[0]} >= {GOAL[1]:g}x real time: {f:.1f}x "
               f"({'met' if f >= GOAL[1] else 'NOT met'}), plant step "
               f"{goal[0]['plant_step_s'] * 1e3:g} ms, median of {args.repeat}")
+    for r in failed:
+        print(f"scmil bench scenarios: {r['scenario']}: run failed, not timed: {r['error']}",
+              file=sys.stderr)
     if args.json:
-        args.json.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
-    return 0
+        from harness.outputs import atomic_write_text
+        atomic_write_text(args.json, json.dumps(rows + failed, indent=2) + "\n")
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

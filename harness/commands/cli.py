@@ -4,9 +4,11 @@ Each subcommand lives in its own module exposing ``main(argv: list[str]) -> int`
 imported only when their command runs, so ``scmil --help`` stays fast and one broken optional
 part does not break the others.
 
-Errors: a :class:`harness.errors.UserError` escaping a command is printed as ``scmil: error:
-<where>: <what>`` (exit 2, no traceback; ``--debug`` before the command shows the traceback
-too). Anything else is a bug and keeps its traceback.
+Errors: this is the one place that prints them. A :class:`harness.errors.UserError` escaping a
+command is printed as ``scmil: error: <where>: <what>`` (exit 2, no traceback; ``--debug``
+before the command shows the traceback too). Ctrl-C / SIGTERM (:mod:`harness.cosim.interrupt`)
+print ``scmil: interrupted by SIGINT`` and exit 130 / 143; a command that was simulating has
+written its partial results first. Anything else is a bug and keeps its traceback.
 """
 
 from __future__ import annotations
@@ -45,6 +47,30 @@ def _usage() -> str:
     return "\n".join(lines)
 
 
+def _run(module_name: str, argv: list[str], debug: bool) -> int:
+    """Run one command's ``main`` under the signal handlers; the one error handler."""
+    import signal
+
+    from harness.cosim.interrupt import EXIT_STATUS, Signalled, signal_handlers
+
+    signum = None
+    try:
+        with signal_handlers():
+            module = importlib.import_module(module_name)
+            return int(module.main(argv) or 0)
+    except UserError as exc:
+        if debug:
+            raise
+        print(cli_message(exc), file=sys.stderr)
+        return 2
+    except Signalled as exc:
+        signum = exc.signum
+    except KeyboardInterrupt:  # a SIGINT before the handlers were installed
+        signum = signal.SIGINT
+    print(f"scmil: interrupted by {signal.Signals(signum).name}", file=sys.stderr)
+    return EXIT_STATUS[signum]
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = False
@@ -57,14 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     for n in (2, 1):
         key = tuple(argv[:n])
         if key in COMMANDS:
-            try:
-                module = importlib.import_module(COMMANDS[key][0])
-                return int(module.main(argv[n:]) or 0)
-            except UserError as exc:
-                if debug:
-                    raise
-                print(cli_message(exc), file=sys.stderr)
-                return 2
+            return _run(COMMANDS[key][0], argv[n:], debug)
     print(f"scmil: error: {' '.join(argv[:2])!r}: unknown command\n\n{_usage()}", file=sys.stderr)
     return 2
 

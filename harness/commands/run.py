@@ -1,8 +1,12 @@
 """``scmil run SCENARIO... --out DIR``: closed-loop runs of scenario files, with results.
 
-Per scenario it writes ``DIR/<stem>/`` (see :mod:`harness.scenario.runner`). The exit status is
-1 when a requirement fails or a run fails (its partial results are kept), 2 for a bad scenario
-file or command line (the call's other scenarios still run).
+Per scenario it writes ``DIR/<stem>/`` (see :mod:`harness.scenario.runner`). Before any run:
+every scenario is loaded (a bad one is printed and nothing runs, exit 2), stems must be plain
+names and unique, ``DIR`` is created and tested for writability and locked against a second
+writer. The exit status is 1 when a requirement fails or a run fails (its partial results are
+kept), 2 for a bad input (a scenario that cannot be built is reported and the others still
+run), 130 / 143 after Ctrl-C / SIGTERM (the interrupted run's partial results are written,
+``completed: false``).
 """
 
 from __future__ import annotations
@@ -13,10 +17,14 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from harness.cosim.interrupt import STOP
 from harness.cosim.system import ConfigError
-from harness.errors import cli_message
-from harness.scenario.loader import ScenarioError, load_scenario
-from harness.scenario.runner import FMU_MODELS, add_baselines, run_scenario
+from harness.errors import UserError, cli_message
+from harness.fmi.portmap import load_portmap
+from harness.inputs import check_file
+from harness.outputs import OutputLock, plain_name, prepare_out_dir
+from harness.scenario.loader import Scenario, ScenarioError, load_scenario
+from harness.scenario.runner import FMU_MODELS, RunResult, add_baselines, run_scenario
 
 
 def _fmt(v: float | None) -> str:
@@ -35,10 +43,31 @@ def _model_paths(items: Sequence[str], option: str) -> dict[str, Path]:
         if model not in FMU_MODELS:
             raise ConfigError(f"{option} {item!r}: unknown model {model!r}; one of "
                               f"{', '.join(FMU_MODELS)}")
-        if not Path(path).is_file():
-            raise ConfigError(f"{option} {item!r}: no such file {path}")
-        out[model] = Path(path)
+        if model in out:
+            raise ConfigError(f"{option} {item!r}: {model} given twice")
+        out[model] = check_file(path, "FMU" if option == "--fmu" else "port map", ConfigError)
     return out
+
+
+def _load_all(paths: Sequence[str]) -> list[Scenario] | None:
+    """Every scenario loaded and its stem checked before anything runs: each bad one is
+    printed, then the call exits 2 (nothing simulated)."""
+    scenarios, bad = [], 0
+    seen: dict[str, Path] = {}
+    for p in paths:
+        try:
+            sc = load_scenario(p)
+            plain_name(sc.stem, str(sc.path), "scenario file stem (its results folder)")
+            if sc.stem in seen:
+                raise ScenarioError(f"{sc.path}: scenario stem {sc.stem!r} repeats "
+                                    f"{seen[sc.stem]}; both would write {sc.stem}/ (rename one)")
+        except UserError as e:
+            print(cli_message(e), file=sys.stderr)
+            bad += 1
+            continue
+        seen[sc.stem] = sc.path
+        scenarios.append(sc)
+    return None if bad else scenarios
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,41 +87,63 @@ def main(argv: list[str] | None = None) -> int:
                     help="route wheel angle/rate/driver torque and the assist command through a "
                          "virtual CAN bus (DBC frames with counter + CRC, frame supervision)")
     args = ap.parse_args(argv)
-    try:
-        fmu_over = _model_paths(args.fmu, "--fmu")
-        portmaps = _model_paths(args.portmap, "--portmap")
-        scenarios = [load_scenario(p) for p in args.scenarios]
-    except (ScenarioError, ConfigError) as e:
-        print(cli_message(e), file=sys.stderr)
+    # every input and the output folder are checked before any work
+    fmu_over = _model_paths(args.fmu, "--fmu")
+    portmaps = _model_paths(args.portmap, "--portmap")
+    for path in portmaps.values():
+        load_portmap(path)  # syntax now; the fit to its FMU when the system is built
+    scenarios = _load_all(args.scenarios)
+    if scenarios is None:
         return 2
+    out = prepare_out_dir(args.out)
+    with OutputLock(out):
+        return _run_all(args, scenarios, out, fmu_over, portmaps)
+
+
+def _run_all(args: argparse.Namespace, scenarios: list[Scenario], out: Path,
+             fmu_over: dict[str, Path], portmaps: dict[str, Path]) -> int:
     from fmus.build import ensure_built
     own = [m for m in FMU_MODELS if m not in fmu_over]
     fmu_paths = {**(ensure_built(own) if own else {}), **fmu_over}
     results = []
     status = 0
     for sc in scenarios:
-        try:
-            r = run_scenario(sc, args.out, fmu_paths, progress=not args.no_progress,
-                             figure=not args.no_figure, portmaps=portmaps,
-                             can_link=args.can_link)
-        except (ScenarioError, ConfigError) as e:  # this one cannot be built: run the rest
-            print(cli_message(e), file=sys.stderr)
-            status = 2
-            continue
-        results.append(r)
-        mark = "PASS" if r.passed else "FAIL"
-        print(f"{mark} {sc.stem}: {len(r.verdicts)} requirement(s), "
-              f"{sc.duration:g} s simulated in {r.wall_time:.2f} s -> {r.out_dir}")
-        if r.error:
-            print(f"  run failed: {r.error}")
-        for v in r.verdicts:
-            flag = "ok  " if v.passed else "FAIL"
-            print(f"  {flag} {v.id:<18} {v.metric:<26} {_fmt(v.measured):>10}  "
-                  f"(required {v.limit_text()})")
-        if not r.passed:
-            status = max(status, 1)
+        for w in sc.warnings:
+            print(f"scmil: warning: {w}", file=sys.stderr)
+        with STOP.deferred():  # Ctrl-C / SIGTERM: this run stops and writes what it has
+            try:
+                r = run_scenario(sc, out, fmu_paths, progress=not args.no_progress,
+                                 figure=not args.no_figure, portmaps=portmaps,
+                                 can_link=args.can_link)
+            except UserError as e:  # this one cannot be built: run the rest
+                print(cli_message(e), file=sys.stderr)
+                status = 2
+                r = None
+        if r is not None:
+            results.append(r)
+            _print_result(r)
+            if not r.passed:
+                status = max(status, 1)
+        if STOP.signum is not None:
+            add_baselines(results)
+            if r is not None and r.interrupted is not None:
+                print(f"  partial results (run.json completed: false) -> {r.out_dir}")
+            STOP.raise_if_pending()
     add_baselines(results)
     return status
+
+
+def _print_result(r: RunResult) -> None:
+    sc = r.scenario
+    mark = "PASS" if r.passed else ("STOPPED" if r.interrupted is not None else "FAIL")
+    print(f"{mark} {sc.stem}: {len(r.verdicts)} requirement(s), "
+          f"{sc.duration:g} s simulated in {r.wall_time:.2f} s -> {r.out_dir}")
+    if r.error:
+        print(f"  run failed: {r.error}")
+    for v in r.verdicts:
+        flag = "ok  " if v.passed else "FAIL"
+        print(f"  {flag} {v.id:<18} {v.metric:<26} {_fmt(v.measured):>10}  "
+              f"(required {v.limit_text()})")
 
 
 if __name__ == "__main__":

@@ -18,14 +18,20 @@ import sys
 import time
 from pathlib import Path
 
+from harness.cosim.interrupt import STOP, RunInterrupted
 from harness.cosim.master import Master, SimulationError
 from harness.cosim.recorder import Recorder
-from harness.cosim.system import ConfigError
-from harness.errors import cli_message
-from harness.fmi.fmu_unit import FmuArchiveError, FmuError
-from harness.fmi.portmap import PortMapError
+from harness.cosim.system import ConfigError, System
+from harness.fmi.fmu_unit import FmuArchiveError
+from harness.inputs import check_file, check_size, number
+from harness.outputs import OutputLock, atomic_path, prepare_out_dir
 from harness.scenario.open_loop import open_loop_system
-from harness.world.profile_unit import ProfileError, ProfileUnit
+from harness.world.profile_unit import ProfileUnit
+
+#: limits of the options (documented in docs/architecture.md, "Errors")
+MIN_STEP = 1e-6  # s
+MAX_DURATION = 86_400.0  # s, one day of simulated time
+MAX_STEPS = 10**9  # base steps of one run
 
 
 def _parse_params(items: list[str]) -> dict[str, dict[str, float]]:
@@ -36,9 +42,11 @@ def _parse_params(items: list[str]) -> dict[str, dict[str, float]]:
         if not sep or not dot or not name:
             raise ConfigError(f"--param {item!r}: expected unit.name=value, e.g. vehicle.m=1600")
         try:
-            out.setdefault(unit.strip(), {})[name.strip()] = float(value)
+            v = float(value)
         except ValueError:
             raise ConfigError(f"--param {item!r}: {value!r} is not a number") from None
+        out.setdefault(unit.strip(), {})[name.strip()] = number(v, f"--param {item!r}",
+                                                                ConfigError)
     return out
 
 
@@ -93,70 +101,99 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    try:
-        maps: dict[str, Path] = {}
-        for item in args.portmap:
-            unit, sep, file = item.partition("=")
-            if not sep or unit not in ("vehicle", "steering"):
-                raise ConfigError(f"--portmap {item!r}: expected vehicle=FILE or steering=FILE")
-            maps[unit] = Path(file)
-        profile = ProfileUnit.from_csv(args.profile, interp="hold" if args.hold else "linear")
+    # every input, option and the output folder are checked before any work
+    maps: dict[str, Path] = {}
+    for item in args.portmap:
+        unit, sep, file = item.partition("=")
+        if not sep or unit not in ("vehicle", "steering") or not file:
+            raise ConfigError(f"--portmap {item!r}: expected vehicle=FILE or steering=FILE")
+        maps[unit] = Path(file)
+    for path in (args.vehicle, args.steering):
+        if path is not None:
+            check_file(path, "FMU", FmuArchiveError, max_bytes=2**31).resolve()
+    params = _parse_params(args.param)
+    profile = ProfileUnit.from_csv(args.profile, interp="hold" if args.hold else "linear")
+    step = number(args.step, "--step", ConfigError, lo=MIN_STEP, hi=1.0, unit="s")
+    duration = number(args.duration if args.duration is not None else profile._t[-1],
+                      "--duration" if args.duration is not None else f"{args.profile}: time",
+                      ConfigError, lo=0.0, lo_open=True, hi=MAX_DURATION, unit="s")
+    n = round(duration / step)
+    if n < 1 or abs(n - duration / step) > 1e-6 * max(1.0, duration / step):
+        raise ConfigError(f"{duration:g} s is not a positive integer multiple of --step "
+                          f"{step:g} s", where="--duration")
+    if n > MAX_STEPS:
+        raise ConfigError(f"{duration:g} s at --step {step:g} s is {n:.3g} base steps; the "
+                          f"limit is {MAX_STEPS:.0e}", where="--duration")
+    record = step if args.record is None else number(args.record, "--record", ConfigError,
+                                                     lo=step, hi=duration, unit="s")
+    k = round(record / step)
+    if abs(k * step - record) > 1e-9 * record:
+        raise ConfigError(f"{record:g} s is not an integer multiple of --step {step:g} s",
+                          where="--record")
+    out = prepare_out_dir(args.out)
+    with OutputLock(out):
         if args.vehicle is None or args.steering is None:
-            from fmus.build import ensure_built
+            from fmus.build import BuildError, ensure_built
 
             try:
                 built = ensure_built(["Vehicle", "Steering"])
-            except Exception as e:  # build errors carry the compiler's message
+            except BuildError as e:  # build errors carry the compiler's message
                 raise ConfigError(f"cannot build the project's FMUs: {e}") from e
         vehicle = args.vehicle or built["Vehicle"]
         steering = args.steering or built["Steering"]
-        system = open_loop_system(
-            vehicle,
-            steering,
-            profile,
-            maps.get("vehicle"),
-            maps.get("steering"),
-            _parse_params(args.param),
-            args.step,
-        )
-        duration = args.duration if args.duration is not None else profile._t[-1]
-        n = round(duration / args.step)
-        bar = None
-        if not args.quiet:
-            from tqdm import tqdm
+        system = open_loop_system(vehicle, steering, profile, maps.get("vehicle"),
+                                  maps.get("steering"), params, step)
+        n_signals = sum(len(u.outputs) for u in system.units.values())
+        check_size(n // k + 1, n_signals + 1, "--record",
+                   f"recording {duration:g} s every {record:g} s", ConfigError,
+                   "give a larger --record or a shorter --duration")
+        return _simulate(args, system, duration, n, None if args.record is None else record,
+                         out)
 
-            bar = tqdm(total=n, unit="step", unit_scale=True, leave=False)
-        every = max(1, n // 100)
-        master = Master(
-            system,
-            recorder=Recorder(interval=args.record),
-            progress=(lambda t, te: bar.update(every)) if bar else None,
-            progress_every=every,
-        )
-        t_wall = time.perf_counter()
+
+def _simulate(args: argparse.Namespace, system: System, duration: float, n: int,
+              record: float | None, out: Path) -> int:
+    bar = None
+    if not args.quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n, unit="step", unit_scale=True, leave=False)
+    every = max(1, min(n // 100, 1000))
+    master = Master(
+        system,
+        recorder=Recorder(interval=record),
+        progress=STOP.progress((lambda t, te: bar.update(every)) if bar else None),
+        progress_every=every,
+    )
+    t_wall = time.perf_counter()
+    with STOP.deferred():  # Ctrl-C / SIGTERM: stop at the next check, keep the rows so far
         try:
             rec = master.run(duration)
+            failure = None
+        except SimulationError as e:
+            failure, rec = e, e.recorder
         finally:
             if bar:
                 bar.close()
         wall = time.perf_counter() - t_wall
-    except (ConfigError, ProfileError, PortMapError, FmuArchiveError) as e:
-        print(cli_message(e), file=sys.stderr)
-        return 2
-    except SimulationError as e:
-        out = e.recorder.to_csv(args.out / "timeseries.csv") if e.recorder else None
-        print(f"scmil simulate: simulation failed: {e}", file=sys.stderr)
-        if out:
-            print(f"partial results ({len(e.recorder)} rows): {out}", file=sys.stderr)
+        csv_path = None
+        if rec is not None and len(rec):
+            with atomic_path(out / "timeseries.csv") as tmp:
+                rec.to_csv(tmp)
+            csv_path = out / "timeseries.csv"
+    if failure is not None:
+        what = "stopped" if isinstance(failure, RunInterrupted) else "simulation failed"
+        print(f"scmil simulate: {what}: {failure}", file=sys.stderr)
+        if csv_path:
+            print(f"partial results ({len(rec)} rows): {csv_path}", file=sys.stderr)
+        STOP.raise_if_pending()
         return 1
-    except FmuError as e:
-        print(cli_message(e), file=sys.stderr)
-        return 1
-    csv_path = rec.to_csv(args.out / "timeseries.csv")
     print(f"{duration:g} s simulated in {wall:.3f} s wall ({duration / wall:.0f}x real time)")
     print(f"wrote {csv_path}")
     if not args.no_plot:
-        print(f"wrote {plot(rec, args.out / 'timeseries.png')}")
+        with atomic_path(out / "timeseries.png") as tmp:
+            plot(rec, tmp)
+        print(f"wrote {out / 'timeseries.png'}")
     return 0
 
 

@@ -32,12 +32,12 @@ from __future__ import annotations
 
 import difflib
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from harness.cosim.system import ConfigError, normalize_unit
+from harness.inputs import read_toml
 
 #: where the port maps of the project's own FMUs live (``<modelName>.toml``)
 
@@ -130,12 +130,7 @@ def _entry(name: str, raw: Any, section: str, src: str, is_input: bool) -> Bindi
 def load_portmap(path: str | Path) -> PortMap:
     """Read and check the syntax of a port map file (see the module docstring)."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as e:
-        raise PortMapError(f"{path}: cannot read port map: {e.strerror or e}") from e
-    except tomllib.TOMLDecodeError as e:
-        raise PortMapError(f"{path}: not valid TOML: {e}") from e
+    data = read_toml(path, "port map", PortMapError)
     src = str(path)
     extra = set(data) - {"fmu", "inputs", "outputs", "parameters"}
     if extra:
@@ -144,7 +139,11 @@ def load_portmap(path: str | Path) -> PortMap:
             "(allowed: fmu, inputs, outputs, parameters)"
         )
     fmu = data.get("fmu", {})
-    model = fmu.get("model") if isinstance(fmu, dict) else None
+    if not isinstance(fmu, dict) or set(fmu) - {"model"}:
+        raise PortMapError(f"{src}: [fmu] must be a table with only 'model'")
+    model = fmu.get("model")
+    if model is not None and not isinstance(model, str):
+        raise PortMapError(f"{src}: [fmu] model must be a string, got {model!r}")
     sections = {}
     for section in ("inputs", "outputs"):
         table = data.get(section, {})

@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import difflib
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from harness.errors import UserError
+from harness.inputs import check_size, read_toml
 from harness.scenario.bundled import SCENARIO_DIR
 from harness.world.driver import DriverEvent, DriverParams
 from harness.world.road import Road, Segment
@@ -80,6 +80,9 @@ class Scenario:
     settle_time: float = 0.0
     baseline_for: str | None = None
     record_step: float = 0.01
+    #: things that are allowed but probably not meant (e.g. an event after the end of the run);
+    #: printed by ``scmil run`` and recorded in run.json
+    warnings: tuple[str, ...] = ()
 
     @property
     def stem(self) -> str:
@@ -116,6 +119,14 @@ DEFAULT_RATES = {
     "plant": 0.001,
 }
 METRIC_WINDOWS = ("all", "return")
+#: |curvature| limit of a road segment, 1/m (radius >= 5 m), however the curve is written
+MAX_CURVATURE = 0.2
+#: total length of the road's segments, m (the road is tabulated every 0.5 m)
+MAX_ROAD_LENGTH = 250_000.0
+#: the runner sets these Vehicle parameters from the scenario: an override would contradict it
+RUNNER_SET = {"x0": "ego.s0 / ego.lateral_offset (the road's start pose)",
+              "y0": "ego.s0 / ego.lateral_offset (the road's start pose)",
+              "psi0": "ego.heading_error (+ the road's heading)", "vx0": "ego.speed"}
 
 
 # -- validation helpers -------------------------------------------------------------------------
@@ -243,14 +254,16 @@ def _segments(c: _Ctx, road: dict[str, Any]) -> tuple[Segment, ...]:
             {"length", "curvature", "curvature_start", "curvature_end", "radius"},
             {"length"},
         )
-        length = c.number(seg, "length", w, lo=0.0, lo_open=True)
+        length = c.number(seg, "length", w, lo=0.0, lo_open=True, hi=MAX_ROAD_LENGTH)
         given = [k for k in ("curvature", "curvature_start", "radius") if k in seg]
         if len(given) > 1:
             raise c.err(w, f"give only one of {', '.join(given)}")
         if "radius" in seg:
             r = c.number(seg, "radius", w)
-            if r == 0.0:
-                raise c.err(f"{w}.radius", "must be non-zero (signed: positive turns left)")
+            if abs(r) < 1.0 / MAX_CURVATURE:
+                raise c.err(f"{w}.radius", f"out of range: |radius| {abs(r):g} m is below the "
+                            f"minimum {1.0 / MAX_CURVATURE:g} m (|curvature| <= "
+                            f"{MAX_CURVATURE:g} 1/m; signed: positive turns left)")
             k0 = 1.0 / r
         else:
             k0 = c.number(
@@ -258,16 +271,21 @@ def _segments(c: _Ctx, road: dict[str, Any]) -> tuple[Segment, ...]:
                 "curvature_start" if "curvature_start" in seg else "curvature",
                 w,
                 default=0.0,
-                lo=-0.2,
-                hi=0.2,
+                lo=-MAX_CURVATURE,
+                hi=MAX_CURVATURE,
             )
         if "curvature_end" in seg:
             if "curvature" in seg or "radius" in seg:
                 raise c.err(f"{w}.curvature_end", "a clothoid uses curvature_start/curvature_end")
-            k1: float | None = c.number(seg, "curvature_end", w, lo=-0.2, hi=0.2)
+            k1: float | None = c.number(seg, "curvature_end", w, lo=-MAX_CURVATURE,
+                                        hi=MAX_CURVATURE)
         else:
             k1 = None
         out.append(Segment(length, k0, k1))
+    total = sum(seg.length for seg in out)
+    if total > MAX_ROAD_LENGTH:
+        raise c.err("road.segment", f"the segments add up to {total:g} m; the road may be at "
+                    f"most {MAX_ROAD_LENGTH:g} m long (tabulated every 0.5 m)")
     return tuple(out)
 
 
@@ -428,6 +446,29 @@ def _params(c: _Ctx, d: Any, where: str, allow_scale: bool) -> dict[str, Any]:
     return out
 
 
+def _check_layout(c: _Ctx, lanes: int, lane_width: float, ego: EgoSpec,
+                  traffic: tuple[TrafficVehicle, ...], driver: DriverParams) -> None:
+    """What only the whole file can tell: the ego on the road, lane changes to a lane that
+    exists, nobody overlapping anybody at t = 0."""
+    lo, hi = -0.5 * lane_width, (lanes - 0.5) * lane_width
+    if not lo <= ego.lateral_offset <= hi:
+        raise c.err("ego.lateral_offset", f"{ego.lateral_offset:g} m is off the road: its "
+                    f"{lanes} lane(s) of {lane_width:g} m span {lo:g}..{hi:g} m")
+    ego_lane = round(ego.lateral_offset / lane_width)
+    for i, ev in enumerate(driver.events):
+        if ev.action == "lane_change" and lanes < 2:
+            raise c.err(f"driver.event[{i + 1}].action", f"a lane change needs a lane to the "
+                        f"left, but road.lanes = {lanes}")
+    cars = [("ego", ego_lane, 0.0, ego.length, "ego")]
+    cars += [(v.id, v.lane, v.gap, v.length, f"traffic[{i + 1}]") for i, v in enumerate(traffic)]
+    for j, (id_b, lane_b, gap_b, len_b, key_b) in enumerate(cars):
+        for id_a, lane_a, gap_a, len_a, key_a in cars[:j]:
+            if lane_a == lane_b and abs(gap_b - gap_a) < 0.5 * (len_a + len_b):
+                raise c.err(f"{key_b}.gap", f"{id_b!r} overlaps {id_a!r} ({key_a}) at t = 0: "
+                            f"same lane {lane_b}, centres {abs(gap_b - gap_a):g} m apart, "
+                            f"they need at least {0.5 * (len_a + len_b):g} m")
+
+
 def load_scenario(path: str | Path, catalogue: Mapping[str, Any] | None = None) -> Scenario:
     """Read and validate a scenario file. ``catalogue``: requirement IDs known (default: the
     project's ``reports/requirements.toml``)."""
@@ -435,12 +476,7 @@ def load_scenario(path: str | Path, catalogue: Mapping[str, Any] | None = None) 
     if not path.is_file() and not path.suffix and (SCENARIO_DIR / f"{path}.toml").is_file():
         path = SCENARIO_DIR / f"{path}.toml"  # a bare name means a bundled scenario
     c = _Ctx(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ScenarioError(f"{path}: scenario file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, "scenario file", ScenarioError)
     c.table(data, "", _TOP, {"scenario", "road", "ego"})
 
     sc = c.table(
@@ -459,6 +495,10 @@ def load_scenario(path: str | Path, catalogue: Mapping[str, Any] | None = None) 
     )
     duration = c.number(sc, "duration", "scenario", lo=0.0, lo_open=True, hi=3600.0)
     base_step = c.number(sc, "base_step", "scenario", 0.001, lo=1e-5, hi=0.1)
+    n_steps = duration / base_step
+    if round(n_steps) < 1 or abs(n_steps - round(n_steps)) > 1e-6 * max(1.0, n_steps):
+        raise c.err("scenario.duration", f"{duration:g} s is not a positive integer multiple "
+                    f"of the base step {base_step:g} s (scenario.base_step)")
     reqs = sc.get("requirements", [])
     if not isinstance(reqs, list) or not all(isinstance(r, str) for r in reqs):
         raise c.err("scenario.requirements", "expected a list of requirement IDs (strings)")
@@ -495,6 +535,10 @@ def load_scenario(path: str | Path, catalogue: Mapping[str, Any] | None = None) 
     if not isinstance(plant_raw, dict):
         raise c.err("plant", "expected tables [plant.<FMU>]")
     plant = {fmu: _params(c, v, f"plant.{fmu}", True) for fmu, v in plant_raw.items()}
+    for name in plant.get("Vehicle", {}):
+        if name in RUNNER_SET:
+            raise c.err(f"plant.Vehicle.{name}", f"contradicts the scenario's own value: the "
+                        f"runner sets {name} from {RUNNER_SET[name]}; change that key instead")
 
     rates_raw = c.table(data.get("rates", {}), "rates", set(DEFAULT_RATES))
     rates = {
@@ -507,6 +551,9 @@ def load_scenario(path: str | Path, catalogue: Mapping[str, Any] | None = None) 
         n = v / base_step
         if abs(n - round(n)) > 1e-6 * n:
             raise c.err(key, f"{v:g} s is not an integer multiple of the base step {base_step:g} s")
+    check_size(duration / record_step + 1, 1, f"{path}: scenario.record_step",
+               f"recording {duration:g} s every {record_step:g} s", ScenarioError,
+               "record less often or simulate a shorter duration")
 
     met = c.table(data.get("metrics", {}), "metrics", {"window", "settle_time"})
     window = c.string(met, "window", "metrics", "all", METRIC_WINDOWS)
@@ -516,6 +563,13 @@ def load_scenario(path: str | Path, catalogue: Mapping[str, Any] | None = None) 
     baseline_for = sc.get("baseline_for")
     if baseline_for is not None and not isinstance(baseline_for, str):
         raise c.err("scenario.baseline_for", "expected a scenario name (file stem)")
+    _check_layout(c, lanes, lane_width, ego, traffic, driver)
+    warnings = []
+    for i, ev in enumerate(driver.events):
+        if ev.at_time is not None and ev.at_time >= duration:
+            warnings.append(f"{path}: driver.event[{i + 1}].at_time: {ev.at_time:g} s is not "
+                            f"before the end of the run (scenario.duration = {duration:g} s); "
+                            "the event never happens")
 
     return Scenario(
         path=path,
@@ -537,4 +591,5 @@ def load_scenario(path: str | Path, catalogue: Mapping[str, Any] | None = None) 
         settle_time=settle,
         baseline_for=baseline_for,
         record_step=record_step,
+        warnings=tuple(warnings),
     )

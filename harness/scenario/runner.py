@@ -32,6 +32,8 @@ from pathlib import Path
 from typing import Any
 
 from harness.cosim.system import ConfigError, System
+from harness.inputs import check_size
+from harness.outputs import atomic_path, atomic_write_text
 from harness.scenario import Scenario, ScenarioError
 from harness.world.driver import DriverUnit
 from harness.world.risk import RiskUnit
@@ -54,6 +56,8 @@ class Built:
     parameters: dict[str, dict[str, float]]
     #: None, or how the controller talks to the steering wheel (e.g. "virtual CAN bus ...")
     link: str | None = None
+    #: the signal number when the run was stopped by Ctrl-C / SIGTERM (results are partial)
+    interrupted: int | None = None
 
 
 @dataclass
@@ -67,6 +71,8 @@ class RunResult:
     wall_time: float = 0.0
     sim_time: float = 0.0
     series: dict[str, Any] = field(default_factory=dict)
+    #: the signal number when Ctrl-C / SIGTERM stopped the run (results partial, not passed)
+    interrupted: int | None = None
 
 
 def _sha256(path: Path) -> str:
@@ -106,14 +112,42 @@ def _plant_parameters(sc: Scenario, fmu_name: str, md: Any, base: Mapping[str, f
     """Scenario overrides on top of ``base``; names may be FMU parameters or port-map aliases."""
     params = dict(base)
     known = {v.name for v in md.modelVariables if v.causality == "parameter"}
+    set_by_runner = {aliases.get(n, n): n for n in base}
     for name, ov in sc.plant.get(fmu_name, {}).items():
         var = aliases.get(name, name)
         if var not in known:
             raise ScenarioError(f"{sc.path}: plant.{fmu_name}.{name}: unknown parameter of "
                                 f"{fmu_name}.fmu; it has {', '.join(sorted(known))}")
+        if var in set_by_runner and name not in base:  # an alias of what the scenario sets
+            from harness.scenario.loader import RUNNER_SET
+            n = set_by_runner[var]
+            raise ScenarioError(f"{sc.path}: plant.{fmu_name}.{name}: contradicts the "
+                                f"scenario's own value: {name} is the port map's alias of {n}, "
+                                f"which the runner sets from {RUNNER_SET.get(n, n)}")
         start = params.get(name, _fmu_start(md, var))
         params[name] = ov.apply(start)
     return params
+
+
+def _check_ports(con: Sequence[tuple[str, str]], fmus: Mapping[str, Any],
+                 maps: Mapping[str, Path], fmu_paths: Mapping[str, Path]) -> None:
+    """Every canonical port the loop connects exists on each FMU unit, else an error naming
+    the port map (or the FMU, when it has none) and the missing ports."""
+    from harness.fmi.portmap import PortMapError
+
+    for model, unit in fmus.items():
+        outs, ins = {p.name for p in unit.outputs}, {p.name for p in unit.inputs}
+        need_out = sorted({a.split(".")[1] for a, _ in con if a.split(".")[0] == unit.name})
+        need_in = sorted({b.split(".")[1] for _, b in con if b.split(".")[0] == unit.name})
+        missing = [f"output {p!r}" for p in need_out if p not in outs]
+        missing += [f"input {p!r}" for p in need_in if p not in ins]
+        if missing:
+            where = str(maps[model]) if maps[model].is_file() else (
+                f"{fmu_paths[model]} (no port map: its variables are taken by name)")
+            raise PortMapError(f"does not bind the canonical {', '.join(missing)} that the "
+                               f"closed loop connects for {model}; add it under "
+                               f"[{'outputs' if missing[0].startswith('output') else 'inputs'}]",
+                               where=where)
 
 
 def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
@@ -209,6 +243,8 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
             if p.name not in ("x", "y", "psi", "vx", "s")]
     con += [("vehicle.vx", "speed.vx"), ("risk.gap_lead", "speed.gap_lead"),
             ("risk.v_lead", "speed.v_lead"), ("road.lane_index", "speed.lane_index")]
+    _check_ports(con, {"Vehicle": vehicle, "Steering": steering,
+                       "SharedController": controller}, maps, fmu_paths)
     system = System(units, con, base_step=sc.base_step,
                     steps={u.name: u.step_size for u in units})
     fmus_info = {}
@@ -230,10 +266,16 @@ def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     virtual bus (the DBC's frames with counter + CRC and the bridge's supervision) instead of
     directly (:func:`harness.can.link.insert_can_link`).
     """
+    from harness.cosim.interrupt import STOP, RunInterrupted
     from harness.cosim.master import Master, SimulationError
     from harness.cosim.recorder import Recorder
 
     built = build_system(sc, fmu_paths, portmaps)
+    n_signals = sum(len(u.outputs) for u in built.system.units.values())
+    check_size(sc.duration / sc.record_step + 1, n_signals + 1,
+               f"{sc.path}: scenario.record_step",
+               f"recording {sc.duration:g} s every {sc.record_step:g} s", ScenarioError,
+               "record less often or simulate a shorter duration")
     buses: tuple[Any, ...] = ()
     if can_link:
         import uuid
@@ -250,11 +292,15 @@ def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     error = None
     t0 = _time.perf_counter()
     try:
-        master = Master(built.system, recorder=rec, progress=progress, progress_every=1000)
+        # the progress hook also checks for Ctrl-C / SIGTERM (harness.cosim.interrupt)
+        master = Master(built.system, recorder=rec, progress=STOP.progress(progress),
+                        progress_every=1000)
         master.run(sc.duration)
     except SimulationError as e:
         error = str(e)
         rec = e.recorder if e.recorder is not None else rec
+        if isinstance(e, RunInterrupted):
+            built.interrupted = e.signum
     finally:
         for bus in buses:
             bus.shutdown()
@@ -309,11 +355,13 @@ def write_results(sc: Scenario, out: Path, series: Mapping[str, Any], built: Bui
     from reports.timeseries import write_timeseries
 
     out.mkdir(parents=True, exist_ok=True)
+    # every file goes to a temporary name first and is renamed: a reader never sees half a file
     if len(series.get("time", ())) >= 1:
-        write_timeseries(out / "timeseries.csv", series, digits=10)
+        with atomic_path(out / "timeseries.csv") as tmp:
+            write_timeseries(tmp, series, digits=10)
     doc = {"scenario": sc.stem, "name": sc.name, "metrics": json_safe(metrics),
            "verdicts": [v.to_dict() for v in verdicts], "passed": passed, "error": error}
-    (out / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    atomic_write_text(out / "metrics.json", json.dumps(doc, indent=2) + "\n")
     run = {
         "scenario": {"path": str(sc.path.resolve()), "sha256": _sha256(sc.path),
                      "name": sc.name, "duration": sc.duration, "base_step": sc.base_step,
@@ -330,15 +378,17 @@ def write_results(sc: Scenario, out: Path, series: Mapping[str, Any], built: Bui
         "wall_time_s": wall,
         "completed": error is None,
         "error": error,
+        "interrupted": None if built.interrupted is None else _signal_name(built.interrupted),
+        "warnings": list(sc.warnings),
     }
-    (out / "run.json").write_text(json.dumps(run, indent=2) + "\n", encoding="utf-8")
+    atomic_write_text(out / "run.json", json.dumps(run, indent=2) + "\n")
     if figure and len(series.get("time", ())) >= 2:
         try:
             from reports.figures import plot_figure4
         except ImportError:  # reports not installed: the figure is optional
             return
-        plot_figure4(out / "timeseries.csv", out / "figure4.png", title=sc.name,
-                     lane_width=sc.lane_width)
+        with atomic_path(out / "figure4.png") as tmp:
+            plot_figure4(out / "timeseries.csv", tmp, title=sc.name, lane_width=sc.lane_width)
 
 
 def run_scenario(sc: Scenario, out_root: Path | None, fmu_paths: Mapping[str, Path] | None = None,
@@ -368,7 +418,14 @@ def run_scenario(sc: Scenario, out_root: Path | None, fmu_paths: Mapping[str, Pa
     if out_root is not None:
         out = Path(out_root) / sc.stem
         write_results(sc, out, series, built, metrics, verdicts, passed, error, wall, figure)
-    return RunResult(sc, out, metrics, verdicts, passed, error, wall, sc.duration, series)
+    return RunResult(sc, out, metrics, verdicts, passed, error, wall, sc.duration, series,
+                     built.interrupted)
+
+
+def _signal_name(signum: int) -> str:
+    import signal
+
+    return signal.Signals(signum).name
 
 
 def add_baselines(results: Sequence[RunResult]) -> None:
@@ -381,4 +438,4 @@ def add_baselines(results: Sequence[RunResult]) -> None:
         path = by_stem[target].out_dir / "metrics.json"
         doc = json.loads(path.read_text(encoding="utf-8"))
         doc["baseline"] = {"scenario": r.scenario.stem, "metrics": json_safe(r.metrics)}
-        path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+        atomic_write_text(path, json.dumps(doc, indent=2) + "\n")

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from harness.cosim.unit import Port, PythonUnit
 from harness.errors import UserError
+from harness.inputs import read_text
 
 
 class ProfileError(UserError):
@@ -40,10 +41,7 @@ KNOWN_UNITS: dict[str, str] = {
 def read_profile_csv(path: str | Path) -> tuple[list[float], dict[str, list[float]]]:
     """Read a profile CSV: returns breakpoint times and one value list per column."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise ProfileError(f"{path}: cannot read profile: {e.strerror or e}") from e
+    text = read_text(path, "profile CSV", ProfileError)
     rows = [
         (i, r)
         for i, r in enumerate(csv.reader(text.splitlines()), start=1)

@@ -1,0 +1,181 @@
+"""Writing results safely: output folders checked first, one writer at a time, atomic files.
+
+- :func:`prepare_out_dir` creates ``--out`` (or refuses it: a file, below a file, not
+  writable) *before* any simulation, so a run is never lost to a bad folder at the end.
+- :class:`OutputLock` puts ``.scmil.lock`` into the folder (created with ``O_EXCL``, holding PID,
+  host and command); a second writer is refused naming the process that holds it. A lock whose
+  process is gone (same host, PID not alive) is stale and taken over.
+- :func:`atomic_write_text` / :func:`atomic_path` write to a temporary name in the same folder
+  and ``os.replace`` it into place, so a reader never sees half a file.
+- :func:`plain_name` refuses result-folder names that are not one plain path component.
+
+Imports nothing of the project but :mod:`harness.errors` (``reports`` writes through it too).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import json
+import os
+import socket
+import sys
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+from harness.errors import UserError
+
+LOCK_NAME = ".scmil.lock"
+
+
+class OutputError(UserError):
+    """An output folder or file that cannot be written (names the path)."""
+
+
+def prepare_out_dir(path: str | Path, option: str = "--out") -> Path:
+    """Create ``path`` (parents too) and check that files can be created in it."""
+    path = Path(path)
+    where = f"{option} {path}"
+    for p in (path, *path.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise OutputError(f"{p} is a file, not a folder" if p != path
+                                  else "is a file, not a folder", where=where)
+            break
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"cannot create the folder: {e.strerror or e}", where=where) from None
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".scmil-write-test-", dir=path)
+    except OSError as e:
+        raise OutputError(f"folder is not writable: {e.strerror or e}", where=where) from None
+    os.close(fd)
+    os.unlink(probe)
+    return path
+
+
+def plain_name(name: str, where: str, what: str = "name") -> str:
+    """``name`` when it is one plain path component (not empty, ``.``, ``..``, no separator,
+    no leading dot), else an :class:`OutputError`."""
+    seps = {"/", "\\", os.sep} | ({os.altsep} if os.altsep else set())
+    if (not name or name in (".", "..") or any(s in name for s in seps) or name.startswith(".")
+            or "\0" in name):
+        raise OutputError(f"{what} {name!r} is not a plain folder name (no leading '.', no "
+                          "path separators); rename the file", where=where)
+    return name
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True
+
+
+class OutputLock:
+    """``with OutputLock(folder):`` -- exclusive writer of ``folder`` (see the module doc)."""
+
+    def __init__(self, folder: str | Path, option: str = "--out") -> None:
+        self.folder = Path(folder)
+        self.path = self.folder / LOCK_NAME
+        self.option = option
+        self._held = False
+
+    def _holder(self) -> dict:
+        try:
+            data = json.loads(self.path.read_text(encoding="utf-8"))
+            return data if isinstance(data, dict) else {}
+        except (OSError, ValueError):
+            return {}
+
+    def acquire(self) -> None:
+        me = {"pid": os.getpid(), "host": socket.gethostname(),
+              "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])[:300],
+              "since": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")}
+        for _ in range(3):
+            try:
+                fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            except FileExistsError:
+                h = self._holder()
+                pid, host = h.get("pid"), h.get("host")
+                if not h:  # being written right now, or garbage: look again once
+                    import time
+                    time.sleep(0.05)
+                    h = self._holder()
+                    pid, host = h.get("pid"), h.get("host")
+                stale = (isinstance(pid, int) and host == me["host"] and not _alive(pid)) or (
+                    not h and self.path.exists() and self._age() > 60)
+                if stale:
+                    with contextlib.suppress(FileNotFoundError):
+                        self.path.unlink()
+                    continue
+                raise OutputError(
+                    f"in use by another scmil process: PID {pid} on host {host} "
+                    f"({h.get('command', '?')!r}, since {h.get('since', '?')}); wait for it or "
+                    f"choose another folder (a lock of a process that died is removed "
+                    f"automatically; else delete {self.path})",
+                    where=f"{self.option} {self.folder}") from None
+            except OSError as e:
+                raise OutputError(f"cannot create the lock file {self.path}: "
+                                  f"{e.strerror or e}",
+                                  where=f"{self.option} {self.folder}") from None
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                json.dump(me, f)
+            self._held = True
+            return
+        raise OutputError(f"could not take the lock {self.path}",
+                          where=f"{self.option} {self.folder}")
+
+    def _age(self) -> float:
+        import time
+        try:
+            return time.time() - self.path.stat().st_mtime
+        except OSError:
+            return 0.0
+
+    def release(self) -> None:
+        if self._held:
+            self._held = False
+            with contextlib.suppress(FileNotFoundError):
+                if self._holder().get("pid") == os.getpid():
+                    self.path.unlink()
+
+    def __enter__(self) -> OutputLock:
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """``with atomic_path(p) as tmp:`` write ``tmp``; on success it replaces ``p`` at once
+    (same folder, ``os.replace``); on failure ``tmp`` is removed and ``p`` is untouched."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # the suffix stays last: writers that pick the format from it (matplotlib) still work
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".part{path.suffix}",
+                               dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8") -> Path:
+    """Write ``text`` to ``path`` atomically (see :func:`atomic_path`)."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding=encoding)
+    return path
