@@ -94,13 +94,12 @@ def read_text(path: str | Path, what: str = "input file", error: ErrorType = Use
         raise error(f"cannot read the {what}: {e.strerror or e}", where=str(path)) from None
     if b"\0" in raw:
         line = raw.count(b"\n", 0, raw.index(b"\0")) + 1
-        raise error(f"line {line}: a NUL byte: this is a binary file, not a {what}",
-                    where=str(path))
+        raise error(f"a NUL byte: this is a binary file, not a {what}", where=f"{path}:{line}")
     try:
         return raw.decode("utf-8-sig")
     except UnicodeDecodeError as e:
         line = raw.count(b"\n", 0, e.start) + 1
-        raise error(f"line {line}: byte 0x{raw[e.start]:02x} is not UTF-8 ({what}s are UTF-8 "
+        raise error(f"byte 0x{raw[e.start]:02x} is not UTF-8 ({what}s are UTF-8 "
                     "text; re-save it as UTF-8, e.g. from Latin-1 / Windows-1252)",
                     where=f"{path}:{line}") from None
 

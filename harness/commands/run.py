@@ -20,6 +20,7 @@ from pathlib import Path
 from harness.cosim.interrupt import STOP
 from harness.cosim.system import ConfigError
 from harness.errors import UserError, cli_message
+from harness.fmi.fmu_unit import check_archive
 from harness.fmi.portmap import load_portmap
 from harness.inputs import check_file
 from harness.outputs import OutputLock, plain_name, prepare_out_dir
@@ -89,6 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     # every input and the output folder are checked before any work
     fmu_over = _model_paths(args.fmu, "--fmu")
+    for path in fmu_over.values():
+        check_archive(path)  # a zip with a modelDescription; its fit when the system is built
     portmaps = _model_paths(args.portmap, "--portmap")
     for path in portmaps.values():
         load_portmap(path)  # syntax now; the fit to its FMU when the system is built
@@ -137,7 +140,7 @@ def _print_result(r: RunResult) -> None:
     sc = r.scenario
     mark = "PASS" if r.passed else ("STOPPED" if r.interrupted is not None else "FAIL")
     print(f"{mark} {sc.stem}: {len(r.verdicts)} requirement(s), "
-          f"{sc.duration:g} s simulated in {r.wall_time:.2f} s -> {r.out_dir}")
+          f"{r.sim_time:g} s simulated in {r.wall_time:.2f} s -> {r.out_dir}")
     if r.error:
         print(f"  run failed: {r.error}")
     for v in r.verdicts:

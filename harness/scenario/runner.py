@@ -185,8 +185,9 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
         return open_fmu(fmu_paths[model], name=name, portmap=pm if pm.is_file() else None,
                         parameters=params, step_size=step)
 
-    from fmpy import read_model_description
-    mds = {m: read_model_description(str(fmu_paths[m])) for m in FMU_MODELS}
+    from harness.fmi.fmu_unit import check_archive
+    # checked archives (not a zip, unsafe entries, bad modelDescription: a clear error)
+    mds = {m: check_archive(fmu_paths[m]).model_description for m in FMU_MODELS}
     x0, y0, psi0 = road.to_global(sc.ego.s0, sc.ego.lateral_offset)
     veh_params = _plant_parameters(sc, "Vehicle", mds["Vehicle"], {
         "x0": x0, "y0": y0, "psi0": psi0 + sc.ego.heading_error, "vx0": sc.ego.speed},
@@ -408,17 +409,22 @@ def run_scenario(sc: Scenario, out_root: Path | None, fmu_paths: Mapping[str, Pa
             bar.refresh()
     try:
         series, built, error, wall = simulate_scenario(sc, fmu_paths, cb, portmaps, can_link)
+        if bar is not None and built.interrupted is None:
+            bar.n = bar.total if bar.n else bar.n
     finally:
         if bar is not None:
-            bar.n = bar.total if bar.n else bar.n
             bar.close()
     metrics, verdicts, passed = judge(sc, series)
     passed = passed and error is None
     out = None
     if out_root is not None:
         out = Path(out_root) / sc.stem
-        write_results(sc, out, series, built, metrics, verdicts, passed, error, wall, figure)
-    return RunResult(sc, out, metrics, verdicts, passed, error, wall, sc.duration, series,
+        # interrupted: write what is there quickly (the report redraws the figure)
+        write_results(sc, out, series, built, metrics, verdicts, passed, error, wall,
+                      figure and built.interrupted is None)
+    t = series.get("time", ())
+    sim_time = sc.duration if built.interrupted is None or not len(t) else float(t[-1])
+    return RunResult(sc, out, metrics, verdicts, passed, error, wall, sim_time, series,
                      built.interrupted)
 
 

@@ -1,0 +1,190 @@
+"""Bad command-line options of the real CLI: exit 2, no traceback, the option named; checked
+before any simulation (and before anything is written)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+PROFILE = "time,T_driver\n0,0\n1,0.5\n"
+SCENARIO = """\
+[scenario]
+duration = 0.1
+[road]
+[[road.segment]]
+length = 500.0
+[ego]
+speed = 20.0
+"""
+
+# scmil simulate PROFILE <options>: (id, options, what the message names)
+SIMULATE = [
+    ("duration-nan", ["--duration", "nan"], ("--duration", "finite")),
+    ("duration-inf", ["--duration", "inf"], ("--duration", "finite")),
+    ("duration-1e12", ["--duration", "1e12"], ("--duration", "<= 86400 s")),
+    ("duration-negative", ["--duration", "-1"], ("--duration", "> 0")),
+    ("duration-zero", ["--duration", "0"], ("--duration", "> 0")),
+    ("duration-not-multiple", ["--duration", "1.0005"],
+     ("--duration", "integer multiple of --step")),
+    ("step-zero", ["--step", "0"], ("--step", ">= 1e-06")),
+    ("step-nan", ["--step", "nan"], ("--step", "finite")),
+    ("step-negative", ["--step", "-0.001"], ("--step", "out of range")),
+    ("step-too-large", ["--step", "5"], ("--step", "<= 1 s")),
+    ("too-many-steps", ["--duration", "86400", "--step", "1e-6"],
+     ("--duration", "8.64e+10 base steps", "limit")),
+    ("record-zero", ["--record", "0"], ("--record", "out of range")),
+    ("record-nan", ["--record", "nan"], ("--record", "finite")),
+    ("record-not-multiple", ["--record", "0.0015"], ("--record", "integer multiple")),
+    ("record-beyond-duration", ["--record", "2"], ("--record", "<= 1 s")),
+    ("param-nan", ["--param", "vehicle.m=nan"], ("--param 'vehicle.m=nan'", "finite")),
+    ("param-not-number", ["--param", "vehicle.m=heavy"], ("--param", "not a number")),
+    ("param-no-unit", ["--param", "m=1500"], ("--param 'm=1500'", "unit.name=value")),
+    ("portmap-no-equals", ["--portmap", "vehicle"], ("--portmap 'vehicle'",)),
+    ("portmap-unknown-unit", ["--portmap", "wheel=x.toml"], ("--portmap 'wheel=x.toml'",)),
+    ("vehicle-missing", ["--vehicle", "/nonexistent/car.fmu"],
+     ("/nonexistent/car.fmu", "not found")),
+    ("duration-not-a-float", ["--duration", "ten"], ("--duration", "invalid float")),
+]
+
+
+@pytest.mark.parametrize(("options", "names"), [c[1:] for c in SIMULATE],
+                         ids=[c[0] for c in SIMULATE])
+def test_bad_simulate_option(scmil, tmp_path: Path, options: list[str],
+                             names: tuple[str, ...]) -> None:
+    prof = tmp_path / "p.csv"
+    prof.write_text(PROFILE)
+    out = tmp_path / "out"
+    rc, stdout, err = scmil("simulate", prof, "--out", out, "-q", *options)
+    assert "Traceback" not in err and rc == 2, err
+    if "invalid float" not in names:  # argparse's own usage error has its own form
+        assert "scmil: error: " in err
+    for n in names:
+        assert n in err, err
+    assert not (out / "timeseries.csv").exists()
+
+
+def test_record_that_would_need_too_much_memory(plant_fmus, scmil, tmp_path: Path) -> None:
+    """A long duration with a tiny record step: refused with the size it would have needed,
+    before the recorder allocates anything."""
+    prof = tmp_path / "p.csv"
+    prof.write_text(PROFILE)
+    scmil.error("simulate", prof, "--out", tmp_path / "out", "-q", "--duration", "80000",
+                "--step", "1e-4", "--record", "1e-4",
+                names=("--record", "8e+08 rows", "GiB", "limit"))
+
+
+def test_vehicle_that_is_a_folder(scmil, tmp_path: Path) -> None:
+    prof = tmp_path / "p.csv"
+    prof.write_text(PROFILE)
+    (tmp_path / "car.fmu").mkdir()
+    scmil.error("simulate", prof, "--vehicle", tmp_path / "car.fmu", "--out", tmp_path / "o",
+                names=(str(tmp_path / "car.fmu"), "is a folder"))
+
+
+def _file(p: Path) -> Path:
+    p.write_text("")
+    return p
+
+
+def _below_file(p: Path) -> Path:
+    p.write_text("")
+    return p / "sub"
+
+
+def _not_writable(p: Path) -> Path:
+    return Path("/proc/self/scmil-out")  # a file system nobody can create folders in
+
+
+OUT = [("file", _file, ("is a file, not a folder",)),
+       ("below-a-file", _below_file, ("is a file, not a folder",)),
+       ("not-writable", _not_writable, ("cannot create the folder",))]
+
+
+@pytest.mark.parametrize(("make", "names"), [c[1:] for c in OUT], ids=[c[0] for c in OUT])
+@pytest.mark.parametrize("command", ["run", "simulate", "report"])
+def test_bad_out_folder(scmil, tmp_path: Path, make, names: tuple[str, ...], command: str
+                        ) -> None:
+    """Checked first: the run is never lost to a bad --out at its end."""
+    out = make(tmp_path / "out")
+    if command == "run":
+        sc = tmp_path / "sc.toml"
+        sc.write_text(SCENARIO)
+        args = ["run", sc, "--no-progress"]
+    elif command == "simulate":
+        prof = tmp_path / "p.csv"
+        prof.write_text(PROFILE)
+        args = ["simulate", prof, "-q"]
+    else:
+        from test_reports_synth import make_results
+        args = ["report", make_results(tmp_path / "results")]
+    scmil.error(*args, "--out", out, names=(f"--out {out}", *names))
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root may write into a read-only folder")
+def test_out_folder_without_write_permission(scmil, tmp_path: Path) -> None:
+    out = tmp_path / "ro"
+    out.mkdir()
+    out.chmod(0o500)
+    sc = tmp_path / "sc.toml"
+    sc.write_text(SCENARIO)
+    try:
+        scmil.error("run", sc, "--out", out, names=(f"--out {out}", "not writable"))
+    finally:
+        out.chmod(0o700)
+
+
+# scmil run SCENARIO <options>
+RUN = [
+    ("fmu-no-equals", ["--fmu", "Vehicle"], ("--fmu 'Vehicle'", "MODEL=PATH")),
+    ("fmu-unknown-model", ["--fmu", "Car=x.fmu"], ("--fmu 'Car=x.fmu'", "unknown model")),
+    ("fmu-missing", ["--fmu", "Vehicle=/nonexistent/x.fmu"], ("/nonexistent/x.fmu", "not found")),
+    ("fmu-twice", ["--fmu", "Vehicle=SC", "--fmu", "Vehicle=SC"], ("given twice",)),
+]
+
+
+@pytest.mark.parametrize(("options", "names"), [c[1:] for c in RUN], ids=[c[0] for c in RUN])
+def test_bad_run_option(scmil, tmp_path: Path, options: list[str], names: tuple[str, ...]
+                        ) -> None:
+    sc = tmp_path / "sc.toml"
+    sc.write_text(SCENARIO)
+    options = [o.replace("SC", str(sc)) for o in options]
+    scmil.error("run", sc, "--out", tmp_path / "out", *options, names=names)
+    assert not (tmp_path / "out").exists()
+
+
+def test_fmu_that_is_not_an_fmu(scmil, tmp_path: Path) -> None:
+    sc = tmp_path / "sc.toml"
+    sc.write_text(SCENARIO)
+    fake = tmp_path / "fake.fmu"
+    fake.write_text("not a zip")
+    scmil.error("run", sc, "--fmu", f"Vehicle={fake}", "--out", tmp_path / "out",
+                "--no-progress", names=(str(fake),))
+
+
+def test_regress_junit_is_a_folder(scmil, tmp_path: Path) -> None:
+    (tmp_path / "junit").mkdir()
+    scmil.error("regress", tmp_path / "results", "--junit", tmp_path / "junit",
+                names=(f"--junit {tmp_path / 'junit'}", "is a folder"))
+
+
+def test_regress_junit_below_a_file(scmil, tmp_path: Path) -> None:
+    (tmp_path / "f").write_text("")
+    scmil.error("regress", tmp_path / "results", "--junit", tmp_path / "f" / "j.xml",
+                names=("--junit", "is a file, not a folder"))
+
+
+def test_bench_unknown_scenario(scmil, tmp_path: Path) -> None:
+    scmil.error("bench", "scenarios", "no_such_scenario", "--repeat", "1",
+                names=("no_such_scenario", "not found"))
+
+
+def test_bench_json_below_a_file(scmil, tmp_path: Path) -> None:
+    (tmp_path / "f").write_text("")
+    scmil.error("bench", "scenarios", "lane_keep_curve", "--json", tmp_path / "f" / "x.json",
+                names=("--json", "is a file, not a folder"))
+
+
+def test_unknown_command(scmil) -> None:
+    scmil.error("simulte", names=("'simulte'", "unknown command"))
