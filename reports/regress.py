@@ -69,6 +69,12 @@ def _num(value: object, where: str, positive: bool = False) -> float:
     return v
 
 
+def _time_tol(v: float, key: str, where: str) -> None:
+    if key == "time" and v and not MIN_TIME_TOL <= v <= MAX_TIME_TOL:
+        raise RegressError(f"out of range: {v:g} s must be 0 or in "
+                           f"[{MIN_TIME_TOL:g}, {MAX_TIME_TOL:g}] s", where=f"{where}.time")
+
+
 def load_tolerances(path: str | Path) -> Tolerances:
     """Read ``tolerances.toml``: ``rate_hz``, ``[default]`` widths, one ``[signals.NAME]`` each."""
     path = Path(path)
@@ -82,6 +88,9 @@ def load_tolerances(path: str | Path) -> Tolerances:
                            where=f"{path}: rate_hz")
     default = table(data.get("default", {}), f"{path}: default", _TOL_KEYS,
                     error=RegressError)
+    for key in ("abs", "rel", "time"):  # named where they are written
+        if key in default:
+            _time_tol(_num(default[key], f"{path}: default.{key}"), key, f"{path}: default")
     signals = data.get("signals")
     if not isinstance(signals, dict) or not signals:
         raise RegressError(f"{path}: no [signals.NAME] tables")
@@ -113,9 +122,7 @@ def load_tolerances(path: str | Path) -> Tolerances:
                         unit=str(merged.get("unit", "")))
         if tol.abs == 0 and tol.rel == 0:
             raise RegressError(f"{where}: abs and rel are both 0 (a tube of zero width)")
-        if tol.time and not MIN_TIME_TOL <= tol.time <= MAX_TIME_TOL:
-            raise RegressError(f"out of range: {tol.time:g} s must be 0 or in "
-                               f"[{MIN_TIME_TOL:g}, {MAX_TIME_TOL:g}] s", where=f"{where}.time")
+        _time_tol(tol.time, "time", where)
         out[name] = tol
     return Tolerances(path=path, rate_hz=rate, signals=out)
 

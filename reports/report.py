@@ -237,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
         failed = [v["id"] for v in sc["verdicts"] if not v["passed"]]
         print(f"{stem}: {ok}/{n} requirements passed"
               + (f" (failed: {', '.join(failed)})" if failed else "")
-              + (f"; RUN ABORTED: {sc['run_error']}" if sc["run_error"] else ""))
+              + (f"; NOT A PASS: {sc['run_error']}" if sc["run_error"] else ""))
     if data["not_covered"]:
         print(f"not covered by these results: {', '.join(data['not_covered'])}")
     print(f"report: {paths['html']}")

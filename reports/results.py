@@ -120,7 +120,7 @@ def load_scenario(folder: str | Path, catalogue: Mapping[str, Requirement] | Non
     scenario (stem); an ID the catalogue does not know is an error naming the file.
     """
     folder = Path(folder)
-    missing = [f for f in REQUIRED_FILES if not (folder / f).is_file()]
+    missing = [f for f in REQUIRED_FILES if not (folder / f).exists()]
     if missing:
         raise ResultsError(f"{folder}: incomplete scenario results, missing "
                            f"{', '.join(missing)} (run interrupted?)")
