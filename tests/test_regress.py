@@ -14,6 +14,7 @@ import pytest
 from fmpy.util import validate_signal
 from test_reports_synth import make_results, synth_series
 
+from harness.commands import cli
 from reports import baseline, regress
 from reports.regress import REPO_BASELINES, Tolerance, compare_signal, load_tolerances, tube
 from reports.timeseries import read_timeseries, write_timeseries
@@ -107,7 +108,7 @@ def test_baseline_with_other_columns_is_a_clear_error(
     del s["omega"]
     write_timeseries(p, s)
     capsys.readouterr()
-    assert regress.main([str(results), "--baselines", str(bases)]) == 2
+    assert cli.main(["regress", str(results), "--baselines", str(bases)]) == 2
     err = capsys.readouterr().err
     assert str(p) in err and "extra column(s) extra_signal" in err
     assert "missing column(s) omega" in err and "scmil baseline update" in err
@@ -117,9 +118,9 @@ def test_missing_baseline_or_results(setup: tuple[Path, Path], tmp_path: Path,
                                      capsys: pytest.CaptureFixture[str]) -> None:
     results, bases = setup
     (bases / f"{STEM}.csv").unlink()
-    assert regress.main([str(results), "--baselines", str(bases)]) == 2
+    assert cli.main(["regress", str(results), "--baselines", str(bases)]) == 2
     assert f"no baseline for scenario '{STEM}'" in capsys.readouterr().err
-    assert regress.main([str(tmp_path / "nothing"), "--baselines", str(bases)]) == 2
+    assert cli.main(["regress", str(tmp_path / "nothing"), "--baselines", str(bases)]) == 2
     assert "results folder not found" in capsys.readouterr().err
 
 
@@ -131,7 +132,7 @@ def test_signal_missing_from_results(setup: tuple[Path, Path],
     assert regress.main([str(results), "--baselines", str(bases)]) == 1
     assert "FAIL  theta            signal not in the results" in capsys.readouterr().out
     # and the baseline cannot be rewritten from such a result
-    assert baseline.main([str(results), "--baselines", str(bases)]) == 2
+    assert cli.main(["baseline", "update", str(results), "--baselines", str(bases)]) == 2
     assert "signal(s) theta named in tolerances.toml" in capsys.readouterr().err
 
 
@@ -188,7 +189,7 @@ def test_scenario_folder_without_timeseries(setup: tuple[Path, Path],
                                             capsys: pytest.CaptureFixture[str]) -> None:
     results, bases = setup
     (results / STEM / "timeseries.csv").unlink()
-    assert regress.main([str(results), "--baselines", str(bases)]) == 2
+    assert cli.main(["regress", str(results), "--baselines", str(bases)]) == 2
     assert f"{STEM}: missing timeseries.csv" in capsys.readouterr().err
 
 

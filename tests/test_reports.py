@@ -143,7 +143,9 @@ def test_strict_exits_nonzero_on_failed_requirement(rendered: tuple[Path, Path, 
 
 
 def _err(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
-    assert report.main(argv) == 2
+    from harness.commands import cli
+
+    assert cli.main(["report", *argv]) == 2
     return capsys.readouterr().err
 
 
@@ -177,7 +179,7 @@ def test_truncated_or_malformed_metrics(tmp_path: Path,
     m = root / "overtake_low_risk" / "metrics.json"
     good = m.read_text()
     m.write_text(good[:50])
-    assert "metrics.json: not valid JSON" in _err(capsys, [str(root)])
+    assert "metrics.json:3: not valid JSON" in _err(capsys, [str(root)])
     data = json.loads(good)
     data["metrics"]["losa_final"] = "low"
     m.write_text(json.dumps(data))

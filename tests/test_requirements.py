@@ -40,7 +40,7 @@ GOOD = """
 id = "R-LE"
 scenario = "s"
 text = "at most"
-metric = "m1"
+metric = "losa_min"
 op = "<="
 limit = 1.0
 
@@ -48,7 +48,7 @@ limit = 1.0
 id = "R-BT"
 scenario = "s"
 text = "between"
-metric = "m2"
+metric = "t_assist_abs_max"
 unit = "N·m"
 op = "between"
 limit = [8, 15]
@@ -57,7 +57,7 @@ limit = [8, 15]
 id = "R-GT"
 scenario = "s"
 text = "strictly above"
-metric = "m3"
+metric = "ay_abs_max"
 op = ">"
 limit = 0
 """
@@ -74,7 +74,8 @@ limit = 0
 def test_evaluate_operators(tmp_path: Path, m1: float, m2: float, m3: float,
                             expected: list[bool]) -> None:
     cat = load_catalogue(_write(tmp_path, GOOD))
-    verdicts = evaluate(["R-LE", "R-BT", "R-GT"], {"m1": m1, "m2": m2, "m3": m3}, cat)
+    verdicts = evaluate(["R-LE", "R-BT", "R-GT"],
+                        {"losa_min": m1, "t_assist_abs_max": m2, "ay_abs_max": m3}, cat)
     assert [v.passed for v in verdicts] == expected
     assert [v.measured for v in verdicts] == [m1, m2, m3]
     for v in verdicts:
@@ -84,8 +85,8 @@ def test_evaluate_operators(tmp_path: Path, m1: float, m2: float, m3: float,
 def test_missing_and_nan_metrics_fail_with_reason(tmp_path: Path) -> None:
     cat = load_catalogue(_write(tmp_path, GOOD))
     v_missing, v_nan, v_str = evaluate(["R-LE", "R-BT", "R-GT"],
-                                       {"m2": math.nan, "m3": "oops"}, cat)
-    assert not v_missing.passed and "'m1' was not measured" in v_missing.reason
+                                       {"t_assist_abs_max": math.nan, "ay_abs_max": "oops"}, cat)
+    assert not v_missing.passed and "'losa_min' was not measured" in v_missing.reason
     assert not v_nan.passed and "NaN" in v_nan.reason
     assert not v_str.passed and "not a number" in v_str.reason
     # JSON-serialisable without NaN, and round-trips
@@ -98,7 +99,7 @@ def test_missing_and_nan_metrics_fail_with_reason(tmp_path: Path) -> None:
 def test_unknown_id_is_named(tmp_path: Path) -> None:
     cat = load_catalogue(_write(tmp_path, GOOD))
     with pytest.raises(UnknownRequirementError, match="'NOPE-1'.*catalogue has R-LE"):
-        evaluate(["R-LE", "NOPE-1"], {"m1": 0.0}, cat)
+        evaluate(["R-LE", "NOPE-1"], {"losa_min": 0.0}, cat)
 
 
 def test_limit_text(tmp_path: Path) -> None:
@@ -113,7 +114,7 @@ def test_limit_text(tmp_path: Path) -> None:
         (('op = "<="', 'op = "=="'), r"requirement 'R-LE': key 'op' is '=='"),
         (('limit = [8, 15]', 'limit = 8'), r"'R-BT': key 'limit' must be \[low, high\]"),
         (('limit = [8, 15]', 'limit = [15, 8]'), r"'R-BT': key 'limit' has low"),
-        (('metric = "m3"\n', ''), r"requirement 'R-GT': missing key 'metric'"),
+        (('metric = "ay_abs_max"\n', ''), r"requirement 'R-GT': missing key 'metric'"),
         (('limit = 0\n', 'limit = "zero"\n'), r"'R-GT': key 'limit': expected a number"),
         (('id = "R-GT"', 'id = "R-LE"'), r"'R-LE': duplicate id"),
         (('unit = "N·m"', 'units = "N·m"'), r"'R-BT': unknown key\(s\) 'units'"),
@@ -137,6 +138,6 @@ def test_missing_catalogue_file(tmp_path: Path) -> None:
 def test_infinite_metric_fails_with_readable_reason(tmp_path: Path) -> None:
     # e.g. a rise time that was never reached is measured as +inf
     cat = load_catalogue(_write(tmp_path, GOOD))
-    (v,) = evaluate(["R-LE"], {"m1": math.inf}, cat)
+    (v,) = evaluate(["R-LE"], {"losa_min": math.inf}, cat)
     assert not v.passed and "measured inf" in v.reason
     assert json.loads(json.dumps(v.to_dict(), allow_nan=False))["measured"] is None

@@ -77,11 +77,18 @@ speed_kmh = { variable = "vx", unit = "km/h", fmu_unit = "m/s", scale = 3.6 }
 
 
 def _error(capsys, argv: list[str], code: int = 2) -> str:
-    assert sim.main(argv) == code
-    return capsys.readouterr().err
+    """Through the CLI's one error handler (``scmil: error: ...``, exit 2)."""
+    from harness.commands import cli
+
+    capsys.readouterr()
+    assert cli.main(["simulate", *argv]) == code
+    err = capsys.readouterr().err
+    assert err.startswith("scmil: error: ") and "Traceback" not in err
+    return err
 
 
 def test_clear_errors(tmp_path, fmu_args, capsys):
+    fmu_args = [*fmu_args, "--out", str(tmp_path / "out")]
     bad = tmp_path / "bad.csv"
     bad.write_text("time,T_driver\n0,0\n1,two\n")
     err = _error(capsys, [str(bad), *fmu_args])
@@ -92,7 +99,7 @@ def test_clear_errors(tmp_path, fmu_args, capsys):
     err = _error(capsys, [good, "--param", "vehicle.mass=1500", *fmu_args])
     assert "unknown parameter 'mass'" in err
     typo = tmp_path / "typo.csv"
-    typo.write_text("time,T_drive\n0,1\n")
+    typo.write_text("time,T_drive\n0,1\n1,1\n")
     err = _error(capsys, [str(typo), *fmu_args])
     assert "profile column 'T_drive' matches no free input" in err and "'T_driver'" in err
     pm = tmp_path / "deg.toml"
@@ -104,7 +111,7 @@ def test_clear_errors(tmp_path, fmu_args, capsys):
     err = _error(capsys, [good, "--portmap", f"vehicle={pm}", *fmu_args])
     assert "unit mismatch, steering.delta is in 'rad' but vehicle.delta expects 'deg'" in err
     err = _error(capsys, [good, "--duration", "1", "--step", "0.0007", *fmu_args])
-    assert "is not a positive integer multiple of the base step" in err
+    assert "--duration: 1 s is not a positive integer multiple of --step 0.0007 s" in err
 
 
 def test_failed_run_writes_partial_results(tmp_path, fmu_args, capsys):

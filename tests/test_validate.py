@@ -124,5 +124,8 @@ def test_missing_parts_are_reported_not_available(tmp_path: Path) -> None:
 
 
 def test_bad_scenario_argument(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
-    assert validate_cmd.main(["--out", str(tmp_path), "--scenario", str(tmp_path / "x.toml")]) == 2
-    assert "scenario not found" in capsys.readouterr().err
+    from harness.commands import cli
+
+    x = tmp_path / "x.toml"
+    assert cli.main(["validate", "--out", str(tmp_path), "--scenario", str(x)]) == 2
+    assert f"scmil: error: {x}: scenario file not found" in capsys.readouterr().err

@@ -89,11 +89,14 @@ def test_plant_overrides_go_through_the_aliases(tp_fmu: Path, tmp_path: Path) ->
     [
         (["--fmu", "Vehicle"], "expected MODEL=PATH"),
         (["--fmu", "Car=x.fmu"], "unknown model 'Car'"),
-        (["--portmap", "Vehicle=/nonexistent/map.toml"], "no such file"),
+        (["--portmap", "Vehicle=/nonexistent/map.toml"], "/nonexistent/map.toml: port map not "
+                                                          "found"),
     ],
 )
 def test_bad_swap_options(tmp_path: Path, capsys: pytest.CaptureFixture, args: list[str],
                           message: str) -> None:
-    rc, _ = _run(tmp_path, *args)
+    from harness.commands import cli
+
+    rc = cli.main(["run", "lane_keep_curve", "--out", str(tmp_path), *args])
     assert rc == 2 and message in capsys.readouterr().err
 

@@ -114,6 +114,9 @@ def main(argv: list[str] | None = None) -> int:
     params = _parse_params(args.param)
     profile = ProfileUnit.from_csv(args.profile, interp="hold" if args.hold else "linear")
     step = number(args.step, "--step", ConfigError, lo=MIN_STEP, hi=1.0, unit="s")
+    if args.duration is None and profile._t[-1] <= 0.0:
+        raise ConfigError(f"the profile ends at t = {profile._t[-1]:g} s: give --duration",
+                          where=str(args.profile))
     duration = number(args.duration if args.duration is not None else profile._t[-1],
                       "--duration" if args.duration is not None else f"{args.profile}: time",
                       ConfigError, lo=0.0, lo_open=True, hi=MAX_DURATION, unit="s")

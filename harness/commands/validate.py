@@ -9,6 +9,10 @@ import argparse
 import sys
 from pathlib import Path
 
+from harness.cosim.system import ConfigError
+from harness.inputs import number
+from harness.outputs import prepare_out_dir
+from harness.scenario.loader import load_scenario
 from harness.validation.suite import DEFAULT_OUT, DETERMINISM_SCENARIO, run_checks, write_validation
 
 
@@ -21,9 +25,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=None,
                     help="cut the determinism scenario to this many seconds (faster)")
     args = ap.parse_args(argv)
-    if not args.scenario.is_file():
-        print(f"scmil: error: {args.scenario}: scenario not found", file=sys.stderr)
-        return 2
+    # inputs and the output folder checked before the (long) checks run
+    load_scenario(args.scenario)
+    if args.duration is not None:
+        number(args.duration, "--duration", ConfigError, lo=0.0, lo_open=True, hi=3600.0,
+               unit="s")
+    prepare_out_dir(args.out)
     sections = run_checks(args.scenario, args.duration)
     paths = write_validation(sections, args.out)
     for s in sections:
