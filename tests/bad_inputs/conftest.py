@@ -1,49 +1,10 @@
-"""Helpers of the bad-input suites: run the real CLI in this process, capture what it prints.
-
-Every case asserts the exit status, that no traceback was printed and that the one error line
-(``scmil: error: <where>: <what>``) names the file and the key (or option) at fault.
-"""
+"""The ``scmil`` fixture of the bad-input suites (see :mod:`bad_inputs.common`)."""
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
 
-from harness.commands import cli
-
-TESTS = Path(__file__).resolve().parents[1]
-if str(TESTS) not in sys.path:  # the synthetic results writer of test_reports_synth
-    sys.path.insert(0, str(TESTS))
-
-LATIN1 = "# Fahrbahnkrümmung: straße\n".encode("latin-1")
-
-
-class Scmil:
-    def __init__(self, capsys: pytest.CaptureFixture[str]) -> None:
-        self.capsys = capsys
-
-    def __call__(self, *args: object) -> tuple[int, str, str]:
-        self.capsys.readouterr()
-        try:
-            rc = cli.main([str(a) for a in args])
-        except SystemExit as e:  # argparse's usage errors
-            rc = int(e.code or 0)
-        out, err = self.capsys.readouterr()
-        return rc, out, err
-
-    def error(self, *args: object, names: tuple[str, ...] = (), code: int = 2) -> str:
-        """Run; assert exit ``code``, no traceback, one ``scmil: error:`` line naming each of
-        ``names``; returns stderr."""
-        rc, out, err = self(*args)
-        assert "Traceback" not in err + out, err
-        assert rc == code, f"exit {rc}, expected {code}\nstdout: {out}\nstderr: {err}"
-        lines = [ln for ln in err.splitlines() if ln.startswith("scmil: error: ")]
-        assert lines, f"no 'scmil: error:' line in stderr: {err!r}"
-        for n in names:
-            assert n in err, f"{n!r} not named in {err!r}"
-        return err
+from bad_inputs.common import Scmil
 
 
 @pytest.fixture()

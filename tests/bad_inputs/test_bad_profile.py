@@ -7,7 +7,8 @@ import os
 from pathlib import Path
 
 import pytest
-from conftest import LATIN1
+
+from bad_inputs.common import LATIN1
 
 # (id, file content, what the message must name besides the file)
 CASES = [

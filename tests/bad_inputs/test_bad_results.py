@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import LATIN1
 from test_reports_synth import make_results
 
+from bad_inputs.common import LATIN1
 from reports.regress import REPO_BASELINES
 from reports.timeseries import read_timeseries, write_timeseries
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from conftest import LATIN1
 
+from bad_inputs.common import LATIN1
 from harness.scenario.loader import load_scenario
 
 GOOD = """\

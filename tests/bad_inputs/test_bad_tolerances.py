@@ -6,8 +6,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from conftest import LATIN1
 from test_reports_synth import make_results
+
+from bad_inputs.common import LATIN1
 
 GOOD = """\
 rate_hz = 20.0
