@@ -398,7 +398,7 @@ def test_config_errors_name_file_and_key(tmp_path) -> None:
     p.write_text('[bus]\ninterface = "virtual"\nchannel = "x"\n[supervision]\nramp_rate = 0\n')
     with pytest.raises(CanConfigError, match=r"\[supervision\] ramp_rate must be a positive"):
         load_config(p)
-    with pytest.raises(CanConfigError, match="does not exist"):
+    with pytest.raises(CanConfigError, match="CAN config not found"):
         load_config(tmp_path / "none.toml")
 
 

@@ -117,6 +117,10 @@ def load_config(path: str | Path = DEFAULT_CONFIG) -> BridgeConfig:
     path = Path(path)
     data = read_toml(path, "CAN config", CanConfigError)
     problems = [f"unknown section [{s}]" for s in data if s not in _KEYS]
+    for sec in _KEYS:  # a section given as a value, not a table
+        if sec in data and not isinstance(data[sec], dict):
+            raise CanConfigError(f"CAN config {path}: [{sec}] must be a table, got "
+                                 f"{data[sec]!r}")
     for sec in ("bridge", "supervision"):
         for key in data.get(sec, {}):
             if key not in _KEYS[sec]:

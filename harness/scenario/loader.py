@@ -19,7 +19,7 @@ from harness.errors import UserError
 from harness.inputs import check_size, read_toml
 from harness.scenario.bundled import SCENARIO_DIR
 from harness.world.driver import DriverEvent, DriverParams
-from harness.world.road import Road, Segment
+from harness.world.road import _EXT_BACK, _EXT_FWD, Road, Segment
 from harness.world.traffic import TrafficVehicle
 
 
@@ -447,7 +447,8 @@ def _params(c: _Ctx, d: Any, where: str, allow_scale: bool) -> dict[str, Any]:
 
 
 def _check_layout(c: _Ctx, lanes: int, lane_width: float, ego: EgoSpec,
-                  traffic: tuple[TrafficVehicle, ...], driver: DriverParams) -> None:
+                  traffic: tuple[TrafficVehicle, ...], driver: DriverParams,
+                  road_length: float) -> None:
     """What only the whole file can tell: the ego on the road, lane changes to a lane that
     exists, nobody overlapping anybody at t = 0."""
     lo, hi = -0.5 * lane_width, (lanes - 0.5) * lane_width
@@ -455,6 +456,15 @@ def _check_layout(c: _Ctx, lanes: int, lane_width: float, ego: EgoSpec,
         raise c.err("ego.lateral_offset", f"{ego.lateral_offset:g} m is off the road: its "
                     f"{lanes} lane(s) of {lane_width:g} m span {lo:g}..{hi:g} m")
     ego_lane = round(ego.lateral_offset / lane_width)
+    if ego.s0 > road_length:
+        raise c.err("ego.s0", f"{ego.s0:g} m is beyond the end of the road ({road_length:g} m, "
+                    "the sum of the road.segment lengths)")
+    for i, v in enumerate(traffic):
+        s = ego.s0 + v.gap
+        if not -_EXT_BACK <= s <= road_length + _EXT_FWD:
+            raise c.err(f"traffic[{i + 1}].gap", f"puts {v.id!r} at s = {s:g} m, off the road "
+                        f"(it runs from {-_EXT_BACK:g} to {road_length + _EXT_FWD:g} m with "
+                        "its straight extensions)")
     for i, ev in enumerate(driver.events):
         if ev.action == "lane_change" and lanes < 2:
             raise c.err(f"driver.event[{i + 1}].action", f"a lane change needs a lane to the "
@@ -563,7 +573,7 @@ def load_scenario(path: str | Path, catalogue: Mapping[str, Any] | None = None) 
     baseline_for = sc.get("baseline_for")
     if baseline_for is not None and not isinstance(baseline_for, str):
         raise c.err("scenario.baseline_for", "expected a scenario name (file stem)")
-    _check_layout(c, lanes, lane_width, ego, traffic, driver)
+    _check_layout(c, lanes, lane_width, ego, traffic, driver, sum(g.length for g in segments))
     warnings = []
     for i, ev in enumerate(driver.events):
         if ev.at_time is not None and ev.at_time >= duration:

@@ -90,6 +90,20 @@ def _fmu_start(md: Any, name: str) -> float:
     raise KeyError(name)
 
 
+def _check_range(md: Any, var: str, value: float, where: str, fmu: str) -> None:
+    """``value`` inside the [min, max] the FMU declares for ``var`` (else the FMU would refuse
+    it half-way through initialization)."""
+    for v in md.modelVariables:
+        if v.name == var:
+            lo = None if getattr(v, "min", None) is None else float(v.min)
+            hi = None if getattr(v, "max", None) is None else float(v.max)
+            if (lo is not None and value < lo) or (hi is not None and value > hi):
+                raise ScenarioError(f"{where}: {value:g} is outside the range {fmu}.fmu "
+                                    f"declares for {var!r}: [{'' if lo is None else f'{lo:g}'}, "
+                                    f"{'' if hi is None else f'{hi:g}'}]")
+            return
+
+
 def _preview_grid(md: Any) -> tuple[int, float]:
     """Number and spacing (s) of the controller's curvature-preview inputs.
 
@@ -126,6 +140,7 @@ def _plant_parameters(sc: Scenario, fmu_name: str, md: Any, base: Mapping[str, f
                                 f"which the runner sets from {RUNNER_SET.get(n, n)}")
         start = params.get(name, _fmu_start(md, var))
         params[name] = ov.apply(start)
+        _check_range(md, var, params[name], f"{sc.path}: plant.{fmu_name}.{name}", fmu_name)
     return params
 
 
@@ -197,10 +212,12 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     ctl_params = dict(sc.controller.parameters)
     ctl_params["controller_enabled"] = 1.0 if sc.controller.enabled else 0.0
     known = {v.name for v in ctl_md.modelVariables if v.causality == "parameter"}
-    for name in sc.controller.parameters:
+    for name, value in sc.controller.parameters.items():
         if name not in known:
             raise ScenarioError(f"{sc.path}: controller.parameters.{name}: unknown parameter "
                                 f"of SharedController.fmu; it has {', '.join(sorted(known))}")
+        _check_range(ctl_md, name, value, f"{sc.path}: controller.parameters.{name}",
+                     "SharedController")
     n_prev, ts_prev = _preview_grid(ctl_md)
     ts_ctrl = float(ctl_md.defaultExperiment.stepSize)
     if abs(rates["controller"] - ts_ctrl) > 1e-12:

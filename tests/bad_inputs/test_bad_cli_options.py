@@ -188,3 +188,42 @@ def test_bench_json_below_a_file(scmil, tmp_path: Path) -> None:
 
 def test_unknown_command(scmil) -> None:
     scmil.error("simulte", names=("'simulte'", "unknown command"))
+
+
+def test_bench_on_a_failing_scenario(built_fmus, scmil, tmp_path: Path, monkeypatch) -> None:
+    """A run that fails is reported (exit 1), not a traceback; nothing is timed for it."""
+    from harness.world.driver import DriverUnit
+
+    def broken(self, t: float, h: float) -> None:
+        raise RuntimeError("driver model fault (injected)")
+
+    monkeypatch.setattr(DriverUnit, "step", broken)
+    sc = tmp_path / "sc.toml"
+    sc.write_text(SCENARIO)
+    rc, out, err = scmil("bench", "scenarios", sc, "--repeat", "1")
+    assert rc == 1 and "Traceback" not in err
+    assert "sc: run failed, not timed" in err and "injected" in err
+
+
+@pytest.mark.parametrize(("args", "names"), [
+    (["simulate", "PROFILE", "--duration", "nan"], ("--duration", "finite")),
+    (["run", "SCENARIO", "--out", "FILE"], ("--out", "is a file")),
+    (["report", "FILE"], ("not a folder",)),
+], ids=["simulate-nan", "run-out-file", "report-file"])
+def test_real_process_prints_one_line(tmp_path: Path, args: list[str],
+                                      names: tuple[str, ...]) -> None:
+    """The installed entry point (``python -m harness.cli``) in its own process."""
+    import subprocess
+    import sys
+
+    prof, sc, f = tmp_path / "p.csv", tmp_path / "sc.toml", tmp_path / "f"
+    prof.write_text(PROFILE)
+    sc.write_text(SCENARIO)
+    f.write_text("")
+    argv = [{"PROFILE": str(prof), "SCENARIO": str(sc), "FILE": str(f)}.get(a, a) for a in args]
+    p = subprocess.run([sys.executable, "-m", "harness.cli", *argv], capture_output=True,
+                       text=True, timeout=120, cwd=tmp_path)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert p.stderr.startswith("scmil: error: ") and len(p.stderr.strip().splitlines()) == 1
+    for n in names:
+        assert n in p.stderr

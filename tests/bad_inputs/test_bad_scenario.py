@@ -148,7 +148,31 @@ CASES = [
      ("metrics.window", "action = 'return'")),
     ("settle-after-end", _with("[metrics]\nsettle_time = 10.0\n"),
      ("metrics.settle_time", "out of range")),
+    ("s0-beyond-road", _with("", {"speed = 20.0": "speed = 20.0\ns0 = 1e9"}),
+     ("ego.s0", "beyond the end of the road")),
+    ("traffic-off-road", _with("[[traffic]]\nid = \"far\"\nlane = 1\ngap = -900.0\n"
+                               "speed = 20\n"), ("traffic[1].gap", "off the road")),
 ]
+
+# out of the range the FMU declares: found when the system is built, before any step
+RANGES = [
+    ("mass-negative", "[plant.Vehicle]\nm = -1500.0\n", ("plant.Vehicle.m", "[100, 50000]")),
+    ("mass-scale-huge", "[plant.Vehicle]\nm = { scale = 1e6 }\n", ("plant.Vehicle.m",)),
+    ("friction-zero", "[plant.Vehicle]\nmu = 0.0\n", ("plant.Vehicle.mu", "outside the range")),
+    ("controller-T-max", "[controller.parameters]\nT_max = 100.0\n",
+     ("controller.parameters.T_max", "SharedController.fmu")),
+]
+
+
+@pytest.mark.parametrize(("section", "names"), [c[1:] for c in RANGES],
+                         ids=[c[0] for c in RANGES])
+def test_value_outside_the_fmu_range(built_fmus, scmil, tmp_path: Path, section: str,
+                                     names: tuple[str, ...]) -> None:
+    path = tmp_path / "sc.toml"
+    path.write_text(_with(section))
+    out = tmp_path / "out"
+    scmil.error("run", path, "--out", out, "--no-progress", names=(str(path), *names))
+    assert not (out / "sc").exists()
 
 
 @pytest.mark.parametrize(("text", "names"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])
