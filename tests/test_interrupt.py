@@ -195,3 +195,11 @@ def test_signal_outside_a_run_unwinds_at_once() -> None:
         time.sleep(1)  # never reached: the handler raises
     assert info.value.signum == signal.SIGTERM
     assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL  # handlers restored
+
+
+def test_a_signal_does_not_leak_into_later_runs() -> None:
+    with signal_handlers(), STOP.deferred():
+        os.kill(os.getpid(), signal.SIGINT)
+        assert STOP.signum == signal.SIGINT
+    STOP.check(0.0)  # outside: nothing pending, no raise
+    assert STOP.signum is None

@@ -107,3 +107,4 @@ def signal_handlers() -> Iterator[StopFlag]:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        STOP.signum = None  # a later run in this process (tests, library use) starts clean

@@ -96,3 +96,19 @@ def test_shipped_catalogue_names_only_existing_metrics() -> None:
 
     used = {r.metric for r in load_catalogue().values()}
     assert used <= METRIC_NAMES and len(used) >= 10
+
+
+def test_metric_names_are_what_compute_metrics_measures() -> None:
+    """METRIC_NAMES (what a catalogue may name) is exactly the key set of a run that has every
+    signal the metrics use; a metric added to compute_metrics without a name fails here."""
+    import numpy as np
+
+    from reports.metrics import METRIC_NAMES, compute_metrics
+
+    t = np.arange(0.0, 10.0, 0.01)
+    step = (t > 2.0).astype(float)
+    s = {"time": t, "intention": step * (t < 6.0), "released": (t > 4.0).astype(float),
+         "e_y": 0.5 * np.sin(t), "T_assist": np.cos(t), "T_driver": step, "ay": 0.1 * t,
+         "clearance_left": 5.0 - t, "clearance_min": 6.0 - t, "LoSA": 1.0 - 0.5 * step,
+         "LoHA": 0.8 * step, "mpc_status": np.zeros_like(t)}
+    assert set(compute_metrics(s)) == METRIC_NAMES
