@@ -203,3 +203,15 @@ def test_a_signal_does_not_leak_into_later_runs() -> None:
         assert STOP.signum == signal.SIGINT
     STOP.check(0.0)  # outside: nothing pending, no raise
     assert STOP.signum is None
+
+
+def test_recorder_refuses_a_size_before_allocating() -> None:
+    """The engine's own backstop (library use without the CLI's checks): 10^9 base steps
+    recorded every step is refused naming the size, nothing allocated."""
+    from harness.cosim.recorder import Recorder
+    from harness.cosim.system import ConfigError
+
+    rec = Recorder()
+    with pytest.raises(ConfigError, match=r"recorder: .* would need 1e\+09 rows x 3 signals"):
+        rec.bind([("u", "a"), ("u", "b")], [0, 1], 1e-3, 10**9)
+    assert rec.data.size == 0

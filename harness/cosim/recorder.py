@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.cosim.system import ConfigError
+from harness.inputs import check_size
 
 
 def gather(idx: Sequence[int]) -> Callable[[Sequence[float]], Sequence[float]]:
@@ -100,6 +101,9 @@ class Recorder:
                 )
             self.every = k
         n_rows = n_steps // self.every + 1
+        # before allocating: a long run recorded every tiny step must not try 100s of GiB
+        check_size(n_rows, len(chosen) + 1, "recorder", f"recording every {self.every} of "
+                   f"{n_steps} base steps", ConfigError, "record less often (interval)")
         self.time = np.full(n_rows, math.nan)
         self.data = np.full((n_rows, len(chosen)), math.nan)
         self.n = 0
