@@ -158,18 +158,23 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     """``with atomic_path(p) as tmp:`` write ``tmp``; on success it replaces ``p`` at once
     (same folder, ``os.replace``); on failure ``tmp`` is removed and ``p`` is untouched."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # the suffix stays last: writers that pick the format from it (matplotlib) still work
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".part{path.suffix}",
-                               dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # the suffix stays last: writers that pick the format from it (matplotlib) still work
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".part{path.suffix}",
+                                   dir=path.parent)
+    except OSError as e:
+        raise OutputError(f"cannot write: {e.strerror or e}", where=str(path)) from None
     os.close(fd)
     try:
         yield Path(tmp)
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        if isinstance(e, OSError):  # disk full, folder removed meanwhile, ...: the old file stays
+            raise OutputError(f"cannot write: {e.strerror or e}", where=str(path)) from None
         raise
 
 

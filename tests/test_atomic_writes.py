@@ -70,3 +70,16 @@ def test_plain_name_refuses(name: str) -> None:
 def test_prepare_out_dir_creates_parents(tmp_path: Path) -> None:
     out = prepare_out_dir(tmp_path / "a" / "b")
     assert out.is_dir() and not list(out.iterdir())  # the probe file is gone
+
+
+def test_write_error_is_a_clear_error(tmp_path: Path) -> None:
+    """An OSError while writing (here a simulated ENOSPC, disk full) names the
+    file and keeps the old one."""
+    import errno
+
+    path = tmp_path / "run.json"
+    path.write_text("old")
+    with pytest.raises(ValueError, match=f"{path}: cannot write: No space left") as info, \
+            atomic_path(path):
+        raise OSError(errno.ENOSPC, "No space left on device")
+    assert info.type.__name__ == "OutputError" and path.read_text() == "old"
