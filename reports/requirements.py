@@ -101,8 +101,17 @@ class Verdict:
         missing = [k for k in ("id", "metric", "op", "limit", "passed") if k not in d]
         if missing:
             raise ValueError(f"{where}: missing key(s) {', '.join(missing)}")
+        if d["op"] not in OPS:
+            raise ValueError(f"{where}: op {d['op']!r} is not one of {', '.join(OPS)}")
         limit = d["limit"]
-        limit = tuple(float(v) for v in limit) if isinstance(limit, list | tuple) else float(limit)
+        if d["op"] == "between":
+            if not isinstance(limit, list | tuple) or len(limit) != 2:
+                raise ValueError(f"{where}: limit must be [low, high] for op 'between'")
+            limit = tuple(number(v, f"{where}: limit") for v in limit)
+        else:
+            limit = number(limit, f"{where}: limit")
+        if not isinstance(d["passed"], bool):
+            raise ValueError(f"{where}: passed must be true or false, got {d['passed']!r}")
         measured = d.get("measured")
         return cls(
             id=str(d["id"]),

@@ -119,6 +119,8 @@ DEFAULT_RATES = {
     "plant": 0.001,
 }
 METRIC_WINDOWS = ("all", "return")
+#: upper limit of a speed profile (ego target, traffic), m/s
+MAX_SPEED = 100.0
 #: |curvature| limit of a road segment, 1/m (radius >= 5 m), however the curve is written
 MAX_CURVATURE = 0.2
 #: total length of the road's segments, m (the road is tabulated every 0.5 m)
@@ -210,11 +212,12 @@ class _Ctx:
             raise self.err(full, f"{v!r} is not one of {', '.join(map(repr, choices))}")
         return v
 
-    def profile(self, v: Any, key: str, lo: float = 0.0) -> tuple[tuple[float, float], ...]:
+    def profile(self, v: Any, key: str, lo: float = 0.0, hi: float = MAX_SPEED
+                ) -> tuple[tuple[float, float], ...]:
         """A number (constant) or a list of [time, value] pairs with increasing times."""
         if isinstance(v, int | float) and not isinstance(v, bool):
-            if not math.isfinite(v) or v < lo:
-                raise self.err(key, f"out of range: {v} must be >= {lo:g}")
+            if not math.isfinite(v) or not lo <= v <= hi:
+                raise self.err(key, f"out of range: {v} must be in [{lo:g}, {hi:g}]")
             return ((0.0, float(v)),)
         if not isinstance(v, list) or not v:
             raise self.err(key, "expected a number or a list of [time, value] pairs")
@@ -227,8 +230,9 @@ class _Ctx:
             ):
                 raise self.err(f"{key}[{i}]", f"expected [time, value], got {pair!r}")
             t, val = float(pair[0]), float(pair[1])
-            if val < lo or not (math.isfinite(t) and math.isfinite(val)):
-                raise self.err(f"{key}[{i}]", f"out of range: value {val} must be >= {lo:g}")
+            if not (math.isfinite(t) and math.isfinite(val)) or not lo <= val <= hi or t < 0:
+                raise self.err(f"{key}[{i}]", f"out of range: [{t:g}, {val:g}]: time must be "
+                               f">= 0 and the value in [{lo:g}, {hi:g}]")
             if out and t <= out[-1][0]:
                 raise self.err(f"{key}[{i}]", "times must increase")
             out.append((t, val))

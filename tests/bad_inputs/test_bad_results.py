@@ -72,6 +72,18 @@ BROKEN = [
     ("verdict-unknown-id", "metrics.json",
      '{"scenario": "x", "metrics": {}, "passed": true, "verdicts": [{"id": "NOPE", '
      '"metric": "losa_min", "op": ">=", "limit": 1, "passed": true}]}', ("'NOPE'",)),
+    ("verdict-op-bogus", "metrics.json",
+     '{"scenario": "x", "metrics": {}, "passed": true, "verdicts": [{"id": "S2-AY", '
+     '"metric": "ay_abs_max", "op": "~", "limit": 1, "passed": true}]}',
+     ("verdicts[0]", "op '~'")),
+    ("verdict-limit-three", "metrics.json",
+     '{"scenario": "x", "metrics": {}, "passed": true, "verdicts": [{"id": "S2-AY", '
+     '"metric": "ay_abs_max", "op": "between", "limit": [1, 2, 3], "passed": true}]}',
+     ("verdicts[0]", "[low, high]")),
+    ("verdict-passed-string", "metrics.json",
+     '{"scenario": "x", "metrics": {}, "passed": true, "verdicts": [{"id": "S2-AY", '
+     '"metric": "ay_abs_max", "op": "<=", "limit": 1, "passed": "yes"}]}',
+     ("verdicts[0]", "passed must be true or false")),
     ("run-json-missing", "run.json", "<gone>", ("missing run.json",)),
     ("run-json-truncated", "run.json", '{"scenario": ', ("not valid JSON",)),
     ("csv-ragged", "timeseries.csv", "time,e_y\n0,1\n0.1\n", ("line 3", "1 fields")),

@@ -150,6 +150,11 @@ CASES = [
      ("metrics.settle_time", "out of range")),
     ("s0-beyond-road", _with("", {"speed = 20.0": "speed = 20.0\ns0 = 1e9"}),
      ("ego.s0", "beyond the end of the road")),
+    ("traffic-speed-1e6", _with("[[traffic]]\nid = \"a\"\nlane = 1\ngap = 30.0\n"
+                                "speed = [[0.0, 10.0], [2.0, 1e6]]\n"),
+     ("traffic[1].speed[1]", "[0, 100]")),
+    ("target-speed-negative-time", _with("[ego.speed_keeping]\ntarget = [[-1.0, 20.0]]\n"),
+     ("ego.speed_keeping.target[0]", "time must be >= 0")),
     ("traffic-off-road", _with("[[traffic]]\nid = \"far\"\nlane = 1\ngap = -900.0\n"
                                "speed = 20\n"), ("traffic[1].gap", "off the road")),
 ]
