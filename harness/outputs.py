@@ -153,6 +153,19 @@ class OutputLock:
         self.release()
 
 
+def active_writer(folder: str | Path) -> dict | None:
+    """Who holds ``folder``'s lock (PID, host, command, since), or None when nobody does (no
+    lock, or the lock of a dead process on this host)."""
+    lock = OutputLock(folder)
+    if not lock.path.exists():
+        return None
+    h = lock._holder()
+    pid = h.get("pid")
+    if isinstance(pid, int) and h.get("host") == socket.gethostname() and not _alive(pid):
+        return None
+    return h or {"pid": "?", "host": "?"}
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """``with atomic_path(p) as tmp:`` write ``tmp``; on success it replaces ``p`` at once

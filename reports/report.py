@@ -200,12 +200,12 @@ def write_report(results_dir: str | Path, out_dir: str | Path | None = None,
     out = Path(out_dir) if out_dir is not None else results_dir
     cat = load_catalogue() if catalogue is None else catalogue
     results = load_results(results_dir, cat)
+    prepare_out_dir(out)  # before the rendering work
     with tempfile.TemporaryDirectory(prefix="scmil-report-") as tmp:
         sections = [scenario_section(r, Path(tmp)) for r in results]
     uncovered = uncovered_section(results, cat)
     html = render_html("scmil V&V report", sections, subtitle=f"results {results_dir}",
                        extra=uncovered, words=("scenario", "requirement"))
-    prepare_out_dir(out)
     # everything rendered before anything is written; each file atomically (temporary + rename)
     text = json.dumps(summary(results, uncovered, results_dir), indent=2, allow_nan=False)
     paths = {"html": out / "report.html", "junit": out / "junit.xml",

@@ -15,6 +15,7 @@ from typing import Any
 
 from harness.errors import UserError
 from harness.inputs import finite_signals, read_json
+from harness.outputs import active_writer
 from reports.requirements import (
     Requirement,
     Verdict,
@@ -72,6 +73,11 @@ def scenario_folders(results_dir: str | Path) -> list[Path]:
         raise ResultsError(f"results folder not found: {root}")
     if not root.is_dir():
         raise ResultsError(f"not a folder: {root}")
+    writer = active_writer(root)
+    if writer is not None:  # a run is still writing into it: its results are not final
+        raise ResultsError(f"is being written by scmil process PID {writer.get('pid')} on host "
+                           f"{writer.get('host')} ({writer.get('command', '?')!r}); wait for it "
+                           "to finish", where=str(root))
     folders = sorted(p for p in root.iterdir() if p.is_dir() and
                      any((p / f).exists() for f in REQUIRED_FILES))
     if not folders:

@@ -23,7 +23,7 @@ from harness.errors import UserError, cli_message
 from harness.fmi.fmu_unit import check_archive
 from harness.fmi.portmap import load_portmap
 from harness.inputs import check_file
-from harness.outputs import OutputLock, plain_name, prepare_out_dir
+from harness.outputs import OutputError, OutputLock, plain_name, prepare_out_dir
 from harness.scenario.loader import Scenario, ScenarioError, load_scenario
 from harness.scenario.runner import FMU_MODELS, RunResult, add_baselines, run_scenario
 
@@ -99,6 +99,10 @@ def main(argv: list[str] | None = None) -> int:
     if scenarios is None:
         return 2
     out = prepare_out_dir(args.out)
+    for sc in scenarios:
+        if (out / sc.stem).exists() and not (out / sc.stem).is_dir():
+            raise OutputError(f"{out / sc.stem} is a file; the results of {sc.path} go into a "
+                              f"folder of that name", where=f"--out {out}")
     with OutputLock(out):
         return _run_all(args, scenarios, out, fmu_over, portmaps)
 

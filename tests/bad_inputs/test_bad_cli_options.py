@@ -227,3 +227,12 @@ def test_real_process_prints_one_line(tmp_path: Path, args: list[str],
     assert p.stderr.startswith("scmil: error: ") and len(p.stderr.strip().splitlines()) == 1
     for n in names:
         assert n in p.stderr
+
+
+def test_result_folder_name_taken_by_a_file(scmil, tmp_path: Path) -> None:
+    sc = tmp_path / "sc.toml"
+    sc.write_text(SCENARIO)
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "sc").write_text("")
+    scmil.error("run", sc, "--out", tmp_path / "out", names=(str(tmp_path / "out" / "sc"),
+                                                             "is a file"))

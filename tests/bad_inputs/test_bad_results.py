@@ -9,6 +9,7 @@ and are refused by ``baseline update``, as is a run whose ``run.json`` says ``co
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -212,3 +213,14 @@ def test_baseline_update_refuses_an_incomplete_run(scmil, results: Path, bases: 
     scmil.error("baseline", "update", results, "--baselines", bases,
                 names=(f"{run}: completed", "did not complete", "SIGINT"))
     assert (bases / f"{STEM}.csv").read_bytes() == before
+
+
+@pytest.mark.parametrize("command", [("report",), ("regress",), ("baseline", "update")],
+                         ids=["report", "regress", "baseline"])
+def test_results_still_being_written(scmil, results: Path, command) -> None:
+    """A live lock (this very process holds it) means a run is writing: not judged yet."""
+    from harness.outputs import OutputLock
+
+    with OutputLock(results):
+        scmil.error(*command, results, names=(str(results), "is being written by scmil process",
+                                               f"PID {os.getpid()}"))
