@@ -67,6 +67,11 @@ def _run(module_name: str, argv: list[str], debug: bool) -> int:
         signum = exc.signum
     except KeyboardInterrupt:  # a SIGINT before the handlers were installed
         signum = signal.SIGINT
+    except BrokenPipeError:  # e.g. `scmil run ... | head -1`: the reader went away
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     print(f"scmil: interrupted by {signal.Signals(signum).name}", file=sys.stderr)
     return EXIT_STATUS[signum]
 
