@@ -22,7 +22,7 @@ from harness.cosim.interrupt import STOP, RunInterrupted
 from harness.cosim.master import Master, SimulationError
 from harness.cosim.recorder import Recorder
 from harness.cosim.system import ConfigError, System
-from harness.fmi.fmu_unit import FmuArchiveError
+from harness.fmi.fmu_unit import FmuArchiveError, check_archive
 from harness.inputs import check_file, check_size, number
 from harness.outputs import OutputLock, atomic_path, prepare_out_dir
 from harness.scenario.open_loop import open_loop_system
@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         maps[unit] = Path(file)
     for path in (args.vehicle, args.steering):
         if path is not None:
-            check_file(path, "FMU", FmuArchiveError, max_bytes=2**31).resolve()
+            check_archive(check_file(path, "FMU", FmuArchiveError, max_bytes=2**31))
     params = _parse_params(args.param)
     profile = ProfileUnit.from_csv(args.profile, interp="hold" if args.hold else "linear")
     step = number(args.step, "--step", ConfigError, lo=MIN_STEP, hi=1.0, unit="s")
