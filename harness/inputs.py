@@ -3,12 +3,12 @@
 Every loader of the project (scenario, port map, profile CSV, requirement catalogue, tolerance
 file, baselines, results folder, CAN configuration, CLI options) reads its file through
 :func:`read_text` / :func:`read_toml` / :func:`read_json` and checks its values with
-:func:`number`, :func:`integer`, :func:`table` and :func:`check_size`. So a missing file, a
-folder, a device or FIFO, a file too big to be what it claims, a Latin-1 or binary file, a
-TOML or JSON syntax error (with its line), a wrong shape or type, a non-finite number and a size
-beyond its stated limit all give the same kind of message, ``<file>[:<line or key>]: <what is
-wrong and what is allowed>``, raised as the loader's own :class:`~harness.errors.UserError`
-family (``error=``).
+:func:`number`, :func:`table`, :func:`pair`, :func:`check_size` and :func:`finite_signals`.
+So a missing file, a folder, a device or FIFO, a file too big to be what it claims, a Latin-1 or
+binary file, a TOML or JSON syntax error (with its line), a wrong shape or type, a non-finite
+number and a size beyond its stated limit all give the same kind of message,
+``<file>[:<line or key>]: <what is wrong and what is allowed>``, raised as the loader's own
+:class:`~harness.errors.UserError` family (``error=``).
 
 This module imports nothing of the project but :mod:`harness.errors`, so ``reports`` may use it.
 
@@ -151,9 +151,8 @@ def _type_name(v: Any) -> str:
 
 
 def number(value: Any, where: str, error: ErrorType = UserError, *, lo: float | None = None,
-           hi: float | None = None, lo_open: bool = False, hi_open: bool = False,
-           unit: str = "") -> float:
-    """``value`` as a finite float inside [lo, hi] (open ends on request), else ``error``."""
+           hi: float | None = None, lo_open: bool = False, unit: str = "") -> float:
+    """``value`` as a finite float inside [lo, hi] (``lo_open``: > lo), else ``error``."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise error(f"expected a number, got {_type_name(value)} {value!r}", where=where)
     v = float(value)
@@ -163,21 +162,9 @@ def number(value: Any, where: str, error: ErrorType = UserError, *, lo: float | 
     if lo is not None and (v <= lo if lo_open else v < lo):
         raise error(f"out of range: {v:g}{u} must be {'>' if lo_open else '>='} {lo:g}{u}",
                     where=where)
-    if hi is not None and (v >= hi if hi_open else v > hi):
-        raise error(f"out of range: {v:g}{u} must be {'<' if hi_open else '<='} {hi:g}{u}",
-                    where=where)
+    if hi is not None and v > hi:
+        raise error(f"out of range: {v:g}{u} must be <= {hi:g}{u}", where=where)
     return v
-
-
-def integer(value: Any, where: str, error: ErrorType = UserError, *, lo: int | None = None,
-            hi: int | None = None) -> int:
-    """``value`` as an int inside [lo, hi] (a bool or a float is refused)."""
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise error(f"expected an integer, got {_type_name(value)} {value!r}", where=where)
-    if (lo is not None and value < lo) or (hi is not None and value > hi):
-        rng = f"{'' if lo is None else lo}..{'' if hi is None else hi}"
-        raise error(f"out of range: {value} (allowed {rng})", where=where)
-    return value
 
 
 def table(value: Any, where: str, allowed: Iterable[str] | None = None,
@@ -201,14 +188,13 @@ def table(value: Any, where: str, allowed: Iterable[str] | None = None,
     return value
 
 
-def pair(value: Any, where: str, error: ErrorType = UserError, *, ordered: bool = True,
-         lo: float | None = None) -> tuple[float, float]:
-    """``[low, high]``: two finite numbers, ``low <= high`` when ``ordered``."""
+def pair(value: Any, where: str, error: ErrorType = UserError) -> tuple[float, float]:
+    """``[low, high]``: two finite numbers, ``low <= high``."""
     if not isinstance(value, list | tuple) or len(value) != 2:
         raise error(f"expected [low, high], got {value!r}", where=where)
-    a = number(value[0], f"{where}[0]", error, lo=lo)
-    b = number(value[1], f"{where}[1]", error, lo=lo)
-    if ordered and a > b:
+    a = number(value[0], f"{where}[0]", error)
+    b = number(value[1], f"{where}[1]", error)
+    if a > b:
         raise error(f"[{a:g}, {b:g}]: low must not exceed high", where=where)
     return a, b
 

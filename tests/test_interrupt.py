@@ -215,3 +215,22 @@ def test_recorder_refuses_a_size_before_allocating() -> None:
     with pytest.raises(ConfigError, match=r"recorder: .* would need 1e\+09 rows x 3 signals"):
         rec.bind([("u", "a"), ("u", "b")], [0, 1], 1e-3, 10**9)
     assert rec.data.size == 0
+
+
+def test_signal_stops_scmil_simulate_with_partial_results(plant_fmus, tmp_path: Path) -> None:
+    prof = tmp_path / "p.csv"
+    prof.write_text("time,T_driver\n0,0\n600,0\n")
+    out = tmp_path / "out"
+    cli = Cli("simulate", prof, "--out", out, "--no-plot", "--record", "0.01")
+    t0 = time.monotonic()
+    while not re.search(rb"\| *[1-9]\d*(\.\d+)?k/600k", cli.err):  # tqdm: steps done
+        assert cli.p.poll() is None and time.monotonic() - t0 < 120, cli.err.decode()
+        time.sleep(0.05)
+    cli.p.send_signal(signal.SIGINT)
+    rc = cli.finish()
+    err = cli.err.decode(errors="replace")
+    assert rc == 130 and "Traceback" not in err and "scmil: interrupted by SIGINT" in err
+    assert "stopped: interrupted by SIGINT at t = " in err
+    rows = (out / "timeseries.csv").read_text().splitlines()
+    assert rows[0].startswith("time,") and 1 < len(rows) < 60_002
+    assert not (out / LOCK_NAME).exists()
