@@ -111,9 +111,12 @@ def _lane_width(run: Mapping[str, Any]) -> float:
                                "parameters": run.get("parameters") or {}}):
         if key.split(".")[-1] == "lane_width":
             try:
-                return float(value)
-            except ValueError:
+                v = float(value)
+            except (TypeError, ValueError):
                 break
+            if math.isfinite(v) and 1.0 <= v <= 10.0:  # a plausible lane, else the default
+                return v
+            break
     return LANE_WIDTH
 
 

@@ -224,3 +224,14 @@ def test_results_still_being_written(scmil, results: Path, command) -> None:
     with OutputLock(results):
         scmil.error(*command, results, names=(str(results), "is being written by scmil process",
                                                f"PID {os.getpid()}"))
+
+
+@pytest.mark.parametrize("value", [1e308, [3.5], "wide", -1.0])
+def test_implausible_lane_width_in_run_json(scmil, tmp_path: Path, results: Path, value) -> None:
+    """run.json is provenance; a hand-edited lane width must not break the figures."""
+    run = results / STEM / "run.json"
+    doc = json.loads(run.read_text())
+    doc["parameters"]["lane_width"] = value
+    run.write_text(json.dumps(doc))
+    rc, _, err = scmil("report", results, "--out", tmp_path / "r")
+    assert rc == 0 and "Traceback" not in err and (tmp_path / "r" / "report.html").is_file()
