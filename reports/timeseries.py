@@ -30,29 +30,33 @@ def read_timeseries(path: str | Path) -> Series:
     path = Path(path)
     # file kind, size, UTF-8 checked
     text = read_text(path, "time series", TimeSeriesError, MAX_SERIES_FILE_BYTES)
-    with io.StringIO(text, newline="") as f:
-        reader = csv.reader(f)
-        try:
-            header = [h.strip() for h in next(reader)]
-        except StopIteration:
-            raise TimeSeriesError(f"{path}: empty file (no header row)") from None
-        if not header or header[0] != "time":
-            raise TimeSeriesError(f"{path}: first column must be 'time', got {header[:1]}")
-        dupes = sorted({h for h in header if header.count(h) > 1})
-        if dupes:
-            raise TimeSeriesError(f"{path}: duplicate column(s) {', '.join(dupes)}")
-        rows: list[list[float]] = []
-        for line_no, row in enumerate(reader, start=2):
-            if not row:
-                continue
-            if len(row) != len(header):
-                raise TimeSeriesError(
-                    f"{path}: line {line_no} has {len(row)} fields, the header has "
-                    f"{len(header)} (truncated or corrupt file?)")
+    try:
+        with io.StringIO(text, newline="") as f:
+            reader = csv.reader(f)
             try:
-                rows.append([float(v) for v in row])
-            except ValueError as exc:
-                raise TimeSeriesError(f"{path}: line {line_no}: {exc}") from None
+                header = [h.strip() for h in next(reader)]
+            except StopIteration:
+                raise TimeSeriesError(f"{path}: empty file (no header row)") from None
+            if not header or header[0] != "time":
+                raise TimeSeriesError(f"{path}: first column must be 'time', got {header[:1]}")
+            dupes = sorted({h for h in header if header.count(h) > 1})
+            if dupes:
+                raise TimeSeriesError(f"{path}: duplicate column(s) {', '.join(dupes)}")
+            rows: list[list[float]] = []
+            for line_no, row in enumerate(reader, start=2):
+                if not row:
+                    continue
+                if len(row) != len(header):
+                    raise TimeSeriesError(
+                        f"{path}: line {line_no} has {len(row)} fields, the header has "
+                        f"{len(header)} (truncated or corrupt file?)")
+                try:
+                    rows.append([float(v) for v in row])
+                except ValueError as exc:
+                    raise TimeSeriesError(f"{path}: line {line_no}: {exc}") from None
+    except csv.Error as exc:  # e.g. a stray quote swallowing the rest of the file
+        raise TimeSeriesError(f"malformed CSV: {exc} (a stray '\"'?)",
+                              where=f"{path}:{reader.line_num}") from None
     if len(rows) < 2:
         raise TimeSeriesError(f"{path}: needs at least 2 data rows, has {len(rows)}")
     data = np.asarray(rows, dtype=float)

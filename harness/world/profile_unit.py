@@ -42,11 +42,15 @@ def read_profile_csv(path: str | Path) -> tuple[list[float], dict[str, list[floa
     """Read a profile CSV: returns breakpoint times and one value list per column."""
     path = Path(path)
     text = read_text(path, "profile CSV", ProfileError)
-    rows = [
-        (i, r)
-        for i, r in enumerate(csv.reader(text.splitlines()), start=1)
-        if r and not r[0].lstrip().startswith("#") and any(c.strip() for c in r)
-    ]
+    reader = csv.reader(text.splitlines())
+    try:
+        rows = [
+            (i, r)
+            for i, r in enumerate(reader, start=1)
+            if r and not r[0].lstrip().startswith("#") and any(c.strip() for c in r)
+        ]
+    except csv.Error as e:  # e.g. a stray quote swallowing the rest of the file
+        raise ProfileError(f"{path}:{reader.line_num}: malformed CSV: {e}") from None
     if not rows:
         raise ProfileError(f"{path}: empty profile (need a header 'time,<signal>,...')")
     hline, header = rows[0]

@@ -26,6 +26,7 @@ CASES = [
     ("time-repeated", b"time,Fx\n0,1\n0,2\n", (":3", "does not increase")),
     ("latin-1", b"time,T_driver\n0,1\n" + LATIN1, (":3", "not UTF-8")),
     ("binary", b"time,Fx\n\x00\x01\x02", ("NUL byte",)),
+    ("stray-quote", b'time,Fx\n0,"' + b"1" * 140_000 + b"\n", ("malformed CSV",)),
     ("end-time-1e12", b"time,T_driver\n0,0\n1e12,1\n", ("time", "out of range", "86400")),
 ]
 

@@ -99,6 +99,8 @@ BROKEN = [
     ("csv-duplicate-column", "timeseries.csv", "time,e_y,e_y\n0,1,1\n0.1,1,1\n",
      ("duplicate column",)),
     ("csv-folder", "timeseries.csv", "<dir>", ("is a folder",)),
+    ("csv-stray-quote", "timeseries.csv", 'time,e_y\n0,1\n0.1,"' + "1" * 140_000 + "\n",
+     ("malformed CSV",)),
 ]
 
 
