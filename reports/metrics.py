@@ -25,6 +25,20 @@ MPC_OK = 0.0
 #: N m, driver torque counted as a high effort by ``t_driver_above_4_duration``
 DRIVER_EFFORT_HIGH = 4.0
 
+#: every metric :func:`compute_metrics` can measure (a catalogue may name only these;
+#: tests/test_metrics.py checks this set against a full run's keys)
+METRIC_NAMES: frozenset[str] = frozenset({
+    "t_intention", "t_release", "t_return", "window_start",
+    "t_assist_abs_max", "t_driver_abs_max", "ay_abs_max", "e_y_abs_max",
+    "e_y_abs_final", "left_lane_offset_final", "e_y_abs_max_settled", "recovery_time_0p3",
+    "min_clearance_left", "min_clearance_min",
+    "losa_min", "losa_final", "losa_initial", "losa_max_rise", "losa_rise_after_manual",
+    "losa_mid_duration", "losa_step_duration", "losa_transition_duration",
+    "loha_max", "loha_rise_time", "mpc_failed_steps",
+    "t_driver_above_4_duration", "solve_time_max", "solve_time_p99", "solve_cpu_time_max",
+    "solve_cpu_time_p99", "omega_abs_max_released", "omega_damping_released", "loha_at_release",
+})
+
 
 def _edge(
     t: np.ndarray,

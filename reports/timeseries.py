@@ -8,12 +8,14 @@ non-numbers, time not increasing) and names the file and line.
 from __future__ import annotations
 
 import csv
+import io
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from harness.errors import UserError
+from harness.inputs import MAX_SERIES_FILE_BYTES, read_text
 
 
 class TimeSeriesError(UserError):
@@ -26,31 +28,35 @@ Series = dict[str, np.ndarray]
 def read_timeseries(path: str | Path) -> Series:
     """Columns of ``path`` by name, as float arrays (``inf``/``nan`` text allowed)."""
     path = Path(path)
-    if not path.is_file():
-        raise TimeSeriesError(f"time series not found: {path}")
-    with path.open(newline="", encoding="utf-8") as f:
-        reader = csv.reader(f)
-        try:
-            header = [h.strip() for h in next(reader)]
-        except StopIteration:
-            raise TimeSeriesError(f"{path}: empty file (no header row)") from None
-        if not header or header[0] != "time":
-            raise TimeSeriesError(f"{path}: first column must be 'time', got {header[:1]}")
-        dupes = sorted({h for h in header if header.count(h) > 1})
-        if dupes:
-            raise TimeSeriesError(f"{path}: duplicate column(s) {', '.join(dupes)}")
-        rows: list[list[float]] = []
-        for line_no, row in enumerate(reader, start=2):
-            if not row:
-                continue
-            if len(row) != len(header):
-                raise TimeSeriesError(
-                    f"{path}: line {line_no} has {len(row)} fields, the header has "
-                    f"{len(header)} (truncated or corrupt file?)")
+    # file kind, size, UTF-8 checked
+    text = read_text(path, "time series", TimeSeriesError, MAX_SERIES_FILE_BYTES)
+    try:
+        with io.StringIO(text, newline="") as f:
+            reader = csv.reader(f)
             try:
-                rows.append([float(v) for v in row])
-            except ValueError as exc:
-                raise TimeSeriesError(f"{path}: line {line_no}: {exc}") from None
+                header = [h.strip() for h in next(reader)]
+            except StopIteration:
+                raise TimeSeriesError(f"{path}: empty file (no header row)") from None
+            if not header or header[0] != "time":
+                raise TimeSeriesError(f"{path}: first column must be 'time', got {header[:1]}")
+            dupes = sorted({h for h in header if header.count(h) > 1})
+            if dupes:
+                raise TimeSeriesError(f"{path}: duplicate column(s) {', '.join(dupes)}")
+            rows: list[list[float]] = []
+            for line_no, row in enumerate(reader, start=2):
+                if not row:
+                    continue
+                if len(row) != len(header):
+                    raise TimeSeriesError(
+                        f"{path}: line {line_no} has {len(row)} fields, the header has "
+                        f"{len(header)} (truncated or corrupt file?)")
+                try:
+                    rows.append([float(v) for v in row])
+                except ValueError as exc:
+                    raise TimeSeriesError(f"{path}: line {line_no}: {exc}") from None
+    except csv.Error as exc:  # e.g. a stray quote swallowing the rest of the file
+        raise TimeSeriesError(f"malformed CSV: {exc} (a stray '\"'?)",
+                              where=f"{path}:{reader.line_num}") from None
     if len(rows) < 2:
         raise TimeSeriesError(f"{path}: needs at least 2 data rows, has {len(rows)}")
     data = np.asarray(rows, dtype=float)

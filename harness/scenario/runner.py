@@ -32,6 +32,8 @@ from pathlib import Path
 from typing import Any
 
 from harness.cosim.system import ConfigError, System
+from harness.inputs import check_size
+from harness.outputs import atomic_path, atomic_write_text
 from harness.scenario import Scenario, ScenarioError
 from harness.world.driver import DriverUnit
 from harness.world.risk import RiskUnit
@@ -57,6 +59,8 @@ class Built:
     #: N m s/rad, LoHA haptic damping the wheel closes itself (CAN link: B_loha moved out of
     #: the controller, which sees the wheel only every 10 ms frame)
     wheel_damping: float = 0.0
+    #: the signal number when the run was stopped by Ctrl-C / SIGTERM (results are partial)
+    interrupted: int | None = None
 
 
 @dataclass
@@ -70,6 +74,8 @@ class RunResult:
     wall_time: float = 0.0
     sim_time: float = 0.0
     series: dict[str, Any] = field(default_factory=dict)
+    #: the signal number when Ctrl-C / SIGTERM stopped the run (results partial, not passed)
+    interrupted: int | None = None
 
 
 def _sha256(path: Path) -> str:
@@ -85,6 +91,20 @@ def _fmu_start(md: Any, name: str) -> float:
         if v.name == name:
             return float(v.start) if v.start is not None else 0.0
     raise KeyError(name)
+
+
+def _check_range(md: Any, var: str, value: float, where: str, fmu: str) -> None:
+    """``value`` inside the [min, max] the FMU declares for ``var`` (else the FMU would refuse
+    it half-way through initialization)."""
+    for v in md.modelVariables:
+        if v.name == var:
+            lo = None if getattr(v, "min", None) is None else float(v.min)
+            hi = None if getattr(v, "max", None) is None else float(v.max)
+            if (lo is not None and value < lo) or (hi is not None and value > hi):
+                raise ScenarioError(f"{where}: {value:g} is outside the range {fmu}.fmu "
+                                    f"declares for {var!r}: [{'' if lo is None else f'{lo:g}'}, "
+                                    f"{'' if hi is None else f'{hi:g}'}]")
+            return
 
 
 def _preview_grid(md: Any) -> tuple[int, float]:
@@ -109,14 +129,43 @@ def _plant_parameters(sc: Scenario, fmu_name: str, md: Any, base: Mapping[str, f
     """Scenario overrides on top of ``base``; names may be FMU parameters or port-map aliases."""
     params = dict(base)
     known = {v.name for v in md.modelVariables if v.causality == "parameter"}
+    set_by_runner = {aliases.get(n, n): n for n in base}
     for name, ov in sc.plant.get(fmu_name, {}).items():
         var = aliases.get(name, name)
         if var not in known:
             raise ScenarioError(f"{sc.path}: plant.{fmu_name}.{name}: unknown parameter of "
                                 f"{fmu_name}.fmu; it has {', '.join(sorted(known))}")
+        if var in set_by_runner and name not in base:  # an alias of what the scenario sets
+            from harness.scenario.loader import RUNNER_SET
+            n = set_by_runner[var]
+            raise ScenarioError(f"{sc.path}: plant.{fmu_name}.{name}: contradicts the "
+                                f"scenario's own value: {name} is the port map's alias of {n}, "
+                                f"which the runner sets from {RUNNER_SET.get(n, n)}")
         start = params.get(name, _fmu_start(md, var))
         params[name] = ov.apply(start)
+        _check_range(md, var, params[name], f"{sc.path}: plant.{fmu_name}.{name}", fmu_name)
     return params
+
+
+def _check_ports(con: Sequence[tuple[str, str]], fmus: Mapping[str, Any],
+                 maps: Mapping[str, Path], fmu_paths: Mapping[str, Path]) -> None:
+    """Every canonical port the loop connects exists on each FMU unit, else an error naming
+    the port map (or the FMU, when it has none) and the missing ports."""
+    from harness.fmi.portmap import PortMapError
+
+    for model, unit in fmus.items():
+        outs, ins = {p.name for p in unit.outputs}, {p.name for p in unit.inputs}
+        need_out = sorted({a.split(".")[1] for a, _ in con if a.split(".")[0] == unit.name})
+        need_in = sorted({b.split(".")[1] for _, b in con if b.split(".")[0] == unit.name})
+        missing = [f"output {p!r}" for p in need_out if p not in outs]
+        missing += [f"input {p!r}" for p in need_in if p not in ins]
+        if missing:
+            where = str(maps[model]) if maps[model].is_file() else (
+                f"{fmu_paths[model]} (no port map: its variables are taken by name)")
+            raise PortMapError(f"does not bind the canonical {', '.join(missing)} that the "
+                               f"closed loop connects for {model}; add it under "
+                               f"[{'outputs' if missing[0].startswith('output') else 'inputs'}]",
+                               where=where)
 
 
 def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
@@ -155,8 +204,9 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
         return open_fmu(fmu_paths[model], name=name, portmap=pm if pm.is_file() else None,
                         parameters=params, step_size=step)
 
-    from fmpy import read_model_description
-    mds = {m: read_model_description(str(fmu_paths[m])) for m in FMU_MODELS}
+    from harness.fmi.fmu_unit import check_archive
+    # checked archives (not a zip, unsafe entries, bad modelDescription: a clear error)
+    mds = {m: check_archive(fmu_paths[m]).model_description for m in FMU_MODELS}
     x0, y0, psi0 = road.to_global(sc.ego.s0, sc.ego.lateral_offset)
     veh_params = _plant_parameters(sc, "Vehicle", mds["Vehicle"], {
         "x0": x0, "y0": y0, "psi0": psi0 + sc.ego.heading_error, "vx0": sc.ego.speed},
@@ -166,10 +216,12 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     ctl_params = dict(sc.controller.parameters)
     ctl_params["controller_enabled"] = 1.0 if sc.controller.enabled else 0.0
     known = {v.name for v in ctl_md.modelVariables if v.causality == "parameter"}
-    for name in sc.controller.parameters:
+    for name, value in sc.controller.parameters.items():
         if name not in known:
             raise ScenarioError(f"{sc.path}: controller.parameters.{name}: unknown parameter "
                                 f"of SharedController.fmu; it has {', '.join(sorted(known))}")
+        _check_range(ctl_md, name, value, f"{sc.path}: controller.parameters.{name}",
+                     "SharedController")
     wheel_damping = 0.0
     if wheel_side_damping:  # the controller's B_loha is closed by the wheel instead
         start = {v.name: v.start for v in ctl_md.modelVariables}.get("B_loha")
@@ -218,6 +270,8 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
             if p.name not in ("x", "y", "psi", "vx", "s")]
     con += [("vehicle.vx", "speed.vx"), ("risk.gap_lead", "speed.gap_lead"),
             ("risk.v_lead", "speed.v_lead"), ("road.lane_index", "speed.lane_index")]
+    _check_ports(con, {"Vehicle": vehicle, "Steering": steering,
+                       "SharedController": controller}, maps, fmu_paths)
     system = System(units, con, base_step=sc.base_step,
                     steps={u.name: u.step_size for u in units})
     fmus_info = {}
@@ -239,10 +293,16 @@ def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     virtual bus (the DBC's frames with counter + CRC and the bridge's supervision) instead of
     directly (:func:`harness.can.link.insert_can_link`).
     """
+    from harness.cosim.interrupt import STOP, RunInterrupted
     from harness.cosim.master import Master, SimulationError
     from harness.cosim.recorder import Recorder
 
     built = build_system(sc, fmu_paths, portmaps, wheel_side_damping=can_link)
+    n_signals = sum(len(u.outputs) for u in built.system.units.values())
+    check_size(sc.duration / sc.record_step + 1, n_signals + 1,
+               f"{sc.path}: scenario.record_step",
+               f"recording {sc.duration:g} s every {sc.record_step:g} s", ScenarioError,
+               "record less often or simulate a shorter duration")
     buses: tuple[Any, ...] = ()
     if can_link:
         import uuid
@@ -261,11 +321,15 @@ def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     error = None
     t0 = _time.perf_counter()
     try:
-        master = Master(built.system, recorder=rec, progress=progress, progress_every=1000)
+        # the progress hook also checks for Ctrl-C / SIGTERM (harness.cosim.interrupt)
+        master = Master(built.system, recorder=rec, progress=STOP.progress(progress),
+                        progress_every=1000)
         master.run(sc.duration)
     except SimulationError as e:
         error = str(e)
         rec = e.recorder if e.recorder is not None else rec
+        if isinstance(e, RunInterrupted):
+            built.interrupted = e.signum
     finally:
         for bus in buses:
             bus.shutdown()
@@ -320,11 +384,13 @@ def write_results(sc: Scenario, out: Path, series: Mapping[str, Any], built: Bui
     from reports.timeseries import write_timeseries
 
     out.mkdir(parents=True, exist_ok=True)
+    # every file goes to a temporary name first and is renamed: a reader never sees half a file
     if len(series.get("time", ())) >= 1:
-        write_timeseries(out / "timeseries.csv", series, digits=10)
+        with atomic_path(out / "timeseries.csv") as tmp:
+            write_timeseries(tmp, series, digits=10)
     doc = {"scenario": sc.stem, "name": sc.name, "metrics": json_safe(metrics),
            "verdicts": [v.to_dict() for v in verdicts], "passed": passed, "error": error}
-    (out / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    atomic_write_text(out / "metrics.json", json.dumps(doc, indent=2) + "\n")
     run = {
         "scenario": {"path": str(sc.path.resolve()), "sha256": _sha256(sc.path),
                      "name": sc.name, "duration": sc.duration, "base_step": sc.base_step,
@@ -341,15 +407,17 @@ def write_results(sc: Scenario, out: Path, series: Mapping[str, Any], built: Bui
         "wall_time_s": wall,
         "completed": error is None,
         "error": error,
+        "interrupted": None if built.interrupted is None else _signal_name(built.interrupted),
+        "warnings": list(sc.warnings),
     }
-    (out / "run.json").write_text(json.dumps(run, indent=2) + "\n", encoding="utf-8")
+    atomic_write_text(out / "run.json", json.dumps(run, indent=2) + "\n")
     if figure and len(series.get("time", ())) >= 2:
         try:
             from reports.figures import plot_figure4
         except ImportError:  # reports not installed: the figure is optional
             return
-        plot_figure4(out / "timeseries.csv", out / "figure4.png", title=sc.name,
-                     lane_width=sc.lane_width)
+        with atomic_path(out / "figure4.png") as tmp:
+            plot_figure4(out / "timeseries.csv", tmp, title=sc.name, lane_width=sc.lane_width)
 
 
 def run_scenario(sc: Scenario, out_root: Path | None, fmu_paths: Mapping[str, Path] | None = None,
@@ -369,17 +437,29 @@ def run_scenario(sc: Scenario, out_root: Path | None, fmu_paths: Mapping[str, Pa
             bar.refresh()
     try:
         series, built, error, wall = simulate_scenario(sc, fmu_paths, cb, portmaps, can_link)
+        if bar is not None and built.interrupted is None:
+            bar.n = bar.total if bar.n else bar.n
     finally:
         if bar is not None:
-            bar.n = bar.total if bar.n else bar.n
             bar.close()
     metrics, verdicts, passed = judge(sc, series)
     passed = passed and error is None
     out = None
     if out_root is not None:
         out = Path(out_root) / sc.stem
-        write_results(sc, out, series, built, metrics, verdicts, passed, error, wall, figure)
-    return RunResult(sc, out, metrics, verdicts, passed, error, wall, sc.duration, series)
+        # interrupted: write what is there quickly (the report redraws the figure)
+        write_results(sc, out, series, built, metrics, verdicts, passed, error, wall,
+                      figure and built.interrupted is None)
+    t = series.get("time", ())
+    sim_time = sc.duration if built.interrupted is None or not len(t) else float(t[-1])
+    return RunResult(sc, out, metrics, verdicts, passed, error, wall, sim_time, series,
+                     built.interrupted)
+
+
+def _signal_name(signum: int) -> str:
+    import signal
+
+    return signal.Signals(signum).name
 
 
 def add_baselines(results: Sequence[RunResult]) -> None:
@@ -392,4 +472,4 @@ def add_baselines(results: Sequence[RunResult]) -> None:
         path = by_stem[target].out_dir / "metrics.json"
         doc = json.loads(path.read_text(encoding="utf-8"))
         doc["baseline"] = {"scenario": r.scenario.stem, "metrics": json_safe(r.metrics)}
-        path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+        atomic_write_text(path, json.dumps(doc, indent=2) + "\n")
