@@ -93,9 +93,13 @@ def traceability(run: Mapping[str, Any]) -> list[tuple[str, list[tuple[str, str]
     groups.append(("Package and compiler versions", rows))
     params = _get(run, "parameters")
     groups.append(("Parameters", flatten(params) if params else [("parameters", NOT_RECORDED)]))
+    warnings = run.get("warnings")
+    if warnings:  # imperfections the run coped with (FMU diagnostics, fast path off, ...)
+        groups.append(("Warnings", [(f"warning {i}", _text(w))
+                                    for i, w in enumerate(warnings, 1)]))
     shown = {"git", "git_commit", "git_dirty", "commit", "date", "platform", "scenario",
              "scenario_path", "scenario_sha256", "scenario_file", "fmus", "versions",
-             "parameters", "compiler"}
+             "parameters", "compiler", "warnings"}
     rest = {k: v for k, v in run.items() if k not in shown}
     if rest:
         groups.append(("Other run metadata", flatten(rest)))

@@ -168,3 +168,11 @@ def open_fmu():
     yield factory
     for s in slaves:
         s.free()
+
+
+@pytest.fixture(scope="session")
+def foreign_fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """The foreign test FMUs of tests/foreign_fmus/ (SaeCar, BareCar, FaultyCar), built once."""
+    from foreign_fmus.make import build_all
+
+    return build_all(tmp_path_factory.mktemp("foreign_fmus"))

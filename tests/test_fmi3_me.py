@@ -349,13 +349,13 @@ def test_fast_path_drives_the_me_car_bit_identically(variants, built_fmus) -> No
     from harness.cosim.master import Master
     from harness.cosim.recorder import Recorder
     from harness.scenario import load_scenario
-    from harness.scenario.runner import build_system
+    from harness.scenario.runner import Placement, build_system
 
     sc = load_scenario("lane_keep_curve")
     fmus = {**built_fmus, "Vehicle": variants["TpME3"]}
     runs = []
-    for fast in (True, False):
-        built = build_system(sc, fmus, {"Vehicle": TP_MAP})
+    for fast in (True, False):  # in this process (a foreign FMU would run in a worker)
+        built = build_system(sc, fmus, {"Vehicle": TP_MAP}, Placement(isolate=False))
         master = Master(built.system, recorder=Recorder(interval=sc.record_step),
                         fast_path=fast)
         rec = master.run(5.0)

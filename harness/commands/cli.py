@@ -29,6 +29,8 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
                     "run the toolchain validation and write its report"),
     ("regress",): ("reports.regress", "compare results with the baselines (tube tolerances)"),
     ("baseline", "update"): ("reports.baseline", "rewrite the regression baselines from results"),
+    ("check-fmu",): ("harness.commands.check_fmu",
+                     "check a (foreign) vehicle FMU against the harness's conventions"),
     ("bench", "cosim"): ("harness.commands.bench_cosim",
                          "master overhead against a bare FMPy loop"),
     ("bench", "mpc"): ("harness.commands.bench_mpc", "benchmark the generated MPC solve time"),

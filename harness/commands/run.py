@@ -21,11 +21,12 @@ from harness.cosim.interrupt import STOP
 from harness.cosim.system import ConfigError
 from harness.errors import UserError, cli_message
 from harness.fmi.fmu_unit import check_archive
+from harness.fmi.isolated import DEFAULT_TIMEOUT, INIT_TIMEOUT
 from harness.fmi.portmap import load_portmap
 from harness.inputs import check_file
 from harness.outputs import OutputError, OutputLock, plain_name, prepare_out_dir
 from harness.scenario.loader import Scenario, ScenarioError, load_scenario
-from harness.scenario.runner import FMU_MODELS, RunResult, add_baselines, run_scenario
+from harness.scenario.runner import FMU_MODELS, Placement, RunResult, add_baselines, run_scenario
 
 
 def _fmt(v: float | None) -> str:
@@ -87,8 +88,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--can-link", action="store_true",
                     help="route wheel angle/rate/driver torque and the assist command through a "
                          "virtual CAN bus (DBC frames with counter + CRC, frame supervision)")
+    # -- FMU placement (issue 9): out-of-process FMUs ------------------------------------------
+    iso = ap.add_mutually_exclusive_group()
+    iso.add_argument("--isolate", dest="isolate", action="store_true", default=None,
+                     help="run every FMU in its own worker process (default: only FMUs not "
+                          "built by this project)")
+    iso.add_argument("--no-isolate", dest="isolate", action="store_false",
+                     help="run every FMU in this process (fastest; a crash ends scmil)")
+    ap.add_argument("--fmu-timeout", type=float, default=DEFAULT_TIMEOUT, metavar="S",
+                    help="watchdog per call of an out-of-process FMU (default "
+                         f"{DEFAULT_TIMEOUT:g} s; initialization: at least {INIT_TIMEOUT:g} s)")
     args = ap.parse_args(argv)
     # every input and the output folder are checked before any work
+    if not (args.fmu_timeout > 0 and math.isfinite(args.fmu_timeout)):
+        raise ConfigError(f"{args.fmu_timeout}: must be a positive number of seconds",
+                          where="--fmu-timeout")
     fmu_over = _model_paths(args.fmu, "--fmu")
     for path in fmu_over.values():
         check_archive(path)  # a zip with a modelDescription; its fit when the system is built
@@ -121,7 +135,8 @@ def _run_all(args: argparse.Namespace, scenarios: list[Scenario], out: Path,
             try:
                 r = run_scenario(sc, out, fmu_paths, progress=not args.no_progress,
                                  figure=not args.no_figure, portmaps=portmaps,
-                                 can_link=args.can_link)
+                                 can_link=args.can_link,
+                                 placement=Placement(args.isolate, args.fmu_timeout))
             except UserError as e:  # this one cannot be built: run the rest
                 print(cli_message(e), file=sys.stderr)
                 status = 2
@@ -145,8 +160,10 @@ def _print_result(r: RunResult) -> None:
     mark = "PASS" if r.passed else ("STOPPED" if r.interrupted is not None else "FAIL")
     print(f"{mark} {sc.stem}: {len(r.verdicts)} requirement(s), "
           f"{r.sim_time:g} s simulated in {r.wall_time:.2f} s -> {r.out_dir}")
+    for w in r.warnings:
+        print(f"  warning: {w}")
     if r.error:
-        print(f"  run failed: {r.error}")
+        print(f"  run failed: {r.error} (results up to then kept, run.json completed: false)")
     for v in r.verdicts:
         flag = "ok  " if v.passed else "FAIL"
         print(f"  {flag} {v.id:<18} {v.metric:<26} {_fmt(v.measured):>10}  "

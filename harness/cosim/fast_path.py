@@ -18,7 +18,7 @@ import logging
 import os
 import subprocess
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -148,6 +148,32 @@ def capable(u: Unit) -> bool:
     :class:`KernelHandle` (the FMU units do, when their port maps are plain)."""
     ask = getattr(u, "kernel_capable", None)
     return bool(ask is not None and ask())
+
+
+def why_off(units: Mapping[str, Unit], rate: Mapping[str, int], delayed: bool, rec_every: int,
+            stop_each_step: bool) -> str | None:
+    """Why the kernel takes no step of a run (``None``: it was switched off on request).
+
+    Called by the master when its plan came out empty, so that the run can report it (the
+    runner puts it in ``run.json`` warnings) instead of silently taking the slower path."""
+    if disabled_by_env():
+        return None
+    if delayed:
+        return "delayed connections (one-step delays) are only handled by the Python path"
+    if rec_every <= 1:
+        return "recording every base step leaves no step to the kernel"
+    if stop_each_step:
+        return "a stop condition checked every base step leaves no step to the kernel"
+    every = [nm for nm, u in units.items() if rate[nm] == 1 and not capable(u)]
+    if every:
+        def reason(u: Unit) -> str:
+            ask = getattr(u, "kernel_refusal", None)
+            return ask() if ask is not None else "a Python unit"
+        return "units due at every base step that the kernel cannot drive: " + "; ".join(
+            f"{nm} ({reason(units[nm])})" for nm in every)
+    if kernel() is None:
+        return "the C kernel could not be built (see the warning above)"
+    return "no base step has only kernel-capable units due"
 
 
 def _addr(obj: Any) -> int:

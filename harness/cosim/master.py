@@ -260,6 +260,9 @@ class Master:
         stop, stop_every = self.stop_condition, self.stop_every
         if self.fast_path and not lay.snap and rec.every > 1 and (stop is None or stop_every > 1):
             fast = self._fast_plan(plans.period, plans.rate, plans.plan)
+        self.fast_path_off = None if fast is not None or not self.fast_path else (  # reported
+            fast_path.why_off(self.system.units, plans.rate, bool(lay.snap), rec.every,
+                              stop is not None and stop_every == 1))
         started: list[Unit] = []
         steps = None
         failed = True  # until the loop completes: also covers KeyboardInterrupt
@@ -328,6 +331,7 @@ class Master:
                 programs, segments, t0, h, buf, on_fail)
         except Exception as e:  # e.g. an FMU wrapper without FMPy's function table
             log.warning("master fast path off for this run: %s: %s", type(e).__name__, e)
+            self.fast_path_off = f"{type(e).__name__}: {e}"
             return None
         plans.schedule.update(mixed)
         return steps

@@ -6,10 +6,11 @@ archive check, port map binding, parameters, feedthrough, batched I/O and errors
 the subclasses replace how the FMU is opened (``_open``) and stepped. Pick the right one with
 :func:`harness.fmi.factory.open_fmu`.
 
-The archive is checked *before* anything is extracted or loaded (:func:`check_archive`): a zip
-file, no absolute / ``..`` / symlink entries, a ``modelDescription.xml`` with ``fmiVersion`` 2.0
-or 3.0 and the requested interface (CoSimulation / ModelExchange), and a binary for this
-platform. Problems raise :class:`FmuArchiveError` naming the file and what is wrong.
+The archive is checked *before* anything is extracted or loaded
+(:func:`harness.fmi.archive.check_archive`: hostile entries, zip bombs, malformed or duplicate
+modelDescription, FMI 2.0 or 3.0 with the requested interface, a binary for this platform);
+problems raise :class:`FmuArchiveError` naming the file and what is wrong. What the harness
+copes with is collected in :attr:`FmuUnit.warnings` (:mod:`harness.fmi.diagnostics`).
 
 At construction the port map is bound (see :mod:`harness.fmi.portmap`) and every value reference is
 resolved once. Per step the unit makes one batched ``fmi2SetReal`` / ``fmi2GetReal`` (plus
@@ -27,15 +28,11 @@ import ctypes
 import difflib
 import logging
 import math
-import re
 import shutil
-import stat
 import tempfile
 import weakref
-import xml.etree.ElementTree as ET
 import zipfile
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -51,17 +48,18 @@ from fmpy.fmi2 import (
 from harness.cosim.fast_path import KernelHandle
 from harness.cosim.system import ConfigError
 from harness.cosim.unit import Port, Unit
-from harness.fmi.portmap import PortMap, bind, identity_portmap, load_portmap
+from harness.fmi.archive import (  # noqa: F401 (re-exported)
+    MAX_UNPACKED,
+    ArchiveInfo,
+    FmuArchiveError,
+    check_archive,
+)
+from harness.fmi.diagnostics import fmu_warnings
+from harness.fmi.portmap import PortMap, bind, identity_portmap, load_portmap, start_settable
 
 log = logging.getLogger(__name__)
 
-#: refuse archives that would unpack to more than this (bytes)
-MAX_UNPACKED = 1 << 30
 _STATUS = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
-
-
-class FmuArchiveError(ConfigError):
-    """An FMU file that cannot be used; the message names the file and the problem."""
 
 
 class FmuError(RuntimeError):
@@ -110,104 +108,6 @@ def _shared_callbacks() -> fmi2CallbackFunctions:
     _callbacks.logger = _logger_fn  # undo the proxy substitution so that the proxy re-targets
     addLoggerProxy(ctypes.byref(_callbacks))
     return _callbacks
-
-
-# -- archive checks ----------------------------------------------------------------------------
-@dataclass(frozen=True)
-class ArchiveInfo:
-    path: Path
-    model_description: Any  # fmpy.model_description.ModelDescription
-    binary: str  # archive member of this platform's shared library
-    fmi_version: str = "2.0"  # "2.0" or "3.0"
-    interface: str = "cs"  # the interface checked: "cs" (CoSimulation) or "me" (ModelExchange)
-
-    @property
-    def model_identifier(self) -> str:
-        md = self.model_description
-        return (md.coSimulation if self.interface == "cs" else md.modelExchange).modelIdentifier
-
-
-_INTERFACE_TAGS = {"cs": "CoSimulation", "me": "ModelExchange"}
-
-
-def check_archive(path: str | Path, interface: str | None = None) -> ArchiveInfo:
-    """Check an FMU file without extracting or loading it; raise :class:`FmuArchiveError`.
-
-    ``interface``: ``"cs"`` or ``"me"`` to require that interface, ``None`` for the FMU's own
-    choice (CoSimulation when it has both)."""
-    path = Path(path)
-
-    def fail(what: str) -> FmuArchiveError:
-        return FmuArchiveError(f"{path}: {what}")
-
-    if not path.is_file():
-        raise fail("no such FMU file")
-    if not zipfile.is_zipfile(path):
-        raise fail("not an FMU: the file is not a zip archive")
-    try:
-        with zipfile.ZipFile(path) as z:
-            infos = z.infolist()
-            total = 0
-            for info in infos:
-                name = info.filename
-                parts = name.replace("\\", "/").split("/")
-                if name.startswith(("/", "\\")) or re.match(r"^[A-Za-z]:", name):
-                    raise fail(f"unsafe archive entry {name!r}: absolute path")
-                if ".." in parts:
-                    raise fail(f"unsafe archive entry {name!r}: '..' path component (zip-slip)")
-                mode = info.external_attr >> 16
-                if info.create_system == 3 and stat.S_ISLNK(mode):
-                    raise fail(f"unsafe archive entry {name!r}: symbolic link")
-                if info.flag_bits & 0x1:
-                    raise fail(f"archive entry {name!r} is encrypted")
-                total += info.file_size
-            if total > MAX_UNPACKED:
-                raise fail(f"archive unpacks to {total} bytes (limit {MAX_UNPACKED})")
-            names = {i.filename for i in infos}
-            if "modelDescription.xml" not in names:
-                raise fail("modelDescription.xml is missing at the archive root")
-            xml = z.read("modelDescription.xml")
-    except zipfile.BadZipFile as e:
-        raise fail(f"corrupt zip archive: {e}") from e
-    try:
-        root = ET.fromstring(xml)
-    except ET.ParseError as e:
-        raise fail(f"modelDescription.xml is not well-formed XML: {e}") from e
-    if root.tag != "fmiModelDescription":
-        raise fail(f"modelDescription.xml root element is {root.tag!r}, not fmiModelDescription")
-    version = root.get("fmiVersion")
-    if version != "2.0" and not re.fullmatch(r"3\.0(\.\d+)?", version or ""):
-        raise fail(
-            f"fmiVersion {version!r} is not supported (this harness drives FMI 2.0 and 3.0 FMUs)"
-        )
-    fmi_version = "2.0" if version == "2.0" else "3.0"
-    present = [k for k, tag in _INTERFACE_TAGS.items() if root.find(tag) is not None]
-    if interface is None:
-        if not present:
-            raise fail("neither a CoSimulation nor a ModelExchange interface")
-        interface = present[0]
-    elif interface not in present:
-        kinds = [e.tag for e in root if e.tag in _INTERFACE_TAGS.values()]
-        raise fail(
-            f"no {_INTERFACE_TAGS[interface]} interface "
-            f"(the FMU provides {', '.join(kinds) or 'none'})"
-        )
-    try:
-        md = fmpy.read_model_description(str(path), validate=True)
-    except Exception as e:
-        raise fail(f"invalid modelDescription.xml: {e}") from e
-    ident = (md.coSimulation if interface == "cs" else md.modelExchange).modelIdentifier
-    folder = fmpy.platform if fmi_version == "2.0" else fmpy.platform_tuple
-    binary = f"binaries/{folder}/{ident}{fmpy.sharedLibraryExtension}"
-    if binary not in names:
-        platforms = sorted(
-            {n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2}
-        )
-        raise fail(
-            f"no binary for this platform: {binary} is missing "
-            f"(binaries for: {', '.join(p for p in platforms if p) or 'none'})"
-        )
-    return ArchiveInfo(path, md, binary, fmi_version, interface)
 
 
 def _cleanup(directory: str) -> None:
@@ -278,6 +178,8 @@ class FmuUnit(Unit):
         else:
             pm = portmap if isinstance(portmap, PortMap) else load_portmap(portmap)
         self.portmap = pm = bind(pm, md, self.path)
+        #: what the harness copes with (harness.fmi.diagnostics), for run.json and check-fmu
+        self.warnings: list[str] = fmu_warnings(info, pm)
         variables = {v.name: v for v in md.modelVariables}
         self._vars = variables
         self.inputs, self.outputs = (
@@ -325,7 +227,7 @@ class FmuUnit(Unit):
                 hint = f" (did you mean {', '.join(map(repr, close))}?)" if close else ""
                 problems.append(f"unknown parameter {key!r}{hint}")
                 continue
-            if v.causality != "parameter":
+            if not start_settable(v):  # parameters, or start values (initial exact/approx)
                 problems.append(
                     f"{key!r} is a variable of causality {v.causality!r}, not a parameter"
                 )
@@ -504,6 +406,16 @@ class FmuUnit(Unit):
             return False
         return (cls.set_inputs is FmuUnit.set_inputs and cls.get_outputs is FmuUnit.get_outputs
                 and cls.step is FmuUnit.step and cls.update is Unit.update)
+
+    def kernel_refusal(self) -> str:
+        """Why :meth:`kernel_capable` is False (for the master's fast-path report)."""
+        pm = self.portmap
+        scaled = [b.name for b in (*pm.inputs, *pm.outputs) if not b.identity]
+        if scaled:
+            return f"port map scales/offsets {', '.join(scaled)}"
+        if self._n_in_i or self._n_out_i or self._n_in_b or self._n_out_b:
+            return "Integer/Boolean ports"
+        return "a subclass or wrapper overrides its FMI methods"
 
     def kernel_error(self, call: str, status: int) -> Exception:
         """The error this unit raises for a failed FMI call the fast path made for it."""

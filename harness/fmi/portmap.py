@@ -16,11 +16,28 @@ A port map is a small TOML file per FMU (the project's own are in ``harness/scen
     [parameters]                      # optional aliases: harness name -> FMU parameter
     mass = "m"
 
+    [initial]                         # how the scenario's initial pose and speed reach the FMU
+    x = { variable = "x_start", unit = "m" }          # parameters or start values, any name,
+    y = { variable = "y_start", unit = "m", scale = -1 }  # with unit / scale / offset
+    psi = { variable = "yaw_start", unit = "rad", fmu_unit = "deg", scale = 0.017453292519943295 }
+    speed = { variable = "v_start", unit = "m/s" }
+    # or: pose = "own"      the FMU starts from its own pose; the harness maps it onto the
+    #                       scenario's by a rigid transform (see harness.scenario.initial_state)
+    # or: speed = "preroll" the scenario's speed controller brings the car to speed before t0
+    #                       (needs pose = "own"; preroll_time = 20.0 s by default)
+
 Per entry: ``variable`` (required), ``unit`` (the canonical, SI unit the harness sees,
 required), ``fmu_unit`` (the unit the FMU declares; default ``unit``), ``scale`` and ``offset``
 (``canonical = scale * fmu + offset`` for outputs, the inverse for inputs; default 1, 0),
 ``safe`` (canonical value commanded by ``safe_state()`` after a failed run, inputs only),
 ``description``. Only mapped variables become ports; other FMU inputs keep their start values.
+
+``[initial]`` (optional): ``x``, ``y``, ``psi``, ``speed`` entries as above (``variable``: a
+parameter, or a variable with ``initial = "exact"/"approx"`` whose start value may be set; the
+FMU value is ``(canonical - offset) / scale``), or ``pose = "own"``, ``speed = "preroll"``,
+``preroll_time``. Without the section the runner sets the parameters ``x0, y0, psi0, vx0``
+(through ``[parameters]`` aliases), as the project's own FMUs expect; a map that settles neither
+way is refused by :func:`initial_plan` with the options that fix it.
 
 :func:`bind` resolves a map against a model description: a missing or mistyped variable, a
 wrong causality or type, or a unit different from the one the FMU declares is a
@@ -32,7 +49,7 @@ from __future__ import annotations
 
 import difflib
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -68,6 +85,22 @@ class Binding:
         return self.scale == 1.0 and self.offset == 0.0
 
 
+#: canonical initial-state quantities of ``[initial]`` and the legacy parameters for them
+INITIAL_KEYS = ("x", "y", "psi", "speed")
+LEGACY_INITIAL = {"x": "x0", "y": "y0", "psi": "psi0", "speed": "vx0"}
+DEFAULT_PREROLL = 20.0  # s
+
+
+@dataclass(frozen=True)
+class InitialSection:
+    """The ``[initial]`` section: bindings for x/y/psi/speed, or ``pose="own"`` / preroll."""
+
+    values: dict[str, Binding] = field(default_factory=dict)
+    pose_own: bool = False
+    preroll: bool = False
+    preroll_time: float = DEFAULT_PREROLL
+
+
 @dataclass(frozen=True)
 class PortMap:
     inputs: tuple[Binding, ...]
@@ -75,6 +108,7 @@ class PortMap:
     parameters: dict[str, str] = field(default_factory=dict)
     model: str | None = None
     source: Path | None = None
+    initial: InitialSection | None = None
 
     @property
     def where(self) -> str:
@@ -132,11 +166,11 @@ def load_portmap(path: str | Path) -> PortMap:
     path = Path(path)
     data = read_toml(path, "port map", PortMapError)
     src = str(path)
-    extra = set(data) - {"fmu", "inputs", "outputs", "parameters"}
+    extra = set(data) - {"fmu", "inputs", "outputs", "parameters", "initial"}
     if extra:
         raise PortMapError(
             f"{src}: unknown section(s) {', '.join(sorted(extra))} "
-            "(allowed: fmu, inputs, outputs, parameters)"
+            "(allowed: fmu, inputs, outputs, parameters, initial)"
         )
     fmu = data.get("fmu", {})
     if not isinstance(fmu, dict) or set(fmu) - {"model"}:
@@ -155,7 +189,38 @@ def load_portmap(path: str | Path) -> PortMap:
     params = data.get("parameters", {})
     if not isinstance(params, dict) or not all(isinstance(v, str) for v in params.values()):
         raise PortMapError(f"{src}: [parameters] must map names to FMU variable names (strings)")
-    return PortMap(sections["inputs"], sections["outputs"], dict(params), model, path)
+    initial = _initial(data["initial"], src) if "initial" in data else None
+    return PortMap(sections["inputs"], sections["outputs"], dict(params), model, path, initial)
+
+
+def _initial(raw: Any, src: str) -> InitialSection:
+    if not isinstance(raw, dict):
+        raise PortMapError(f"{src}: [initial] must be a table")
+    unknown = set(raw) - {*INITIAL_KEYS, "pose", "preroll_time"}
+    if unknown:
+        raise PortMapError(f"{src}: [initial]: unknown key(s) {', '.join(sorted(unknown))} "
+                           f"(allowed: {', '.join(INITIAL_KEYS)}, pose, preroll_time)")
+    pose = raw.get("pose")
+    if pose not in (None, "own"):
+        raise PortMapError(f"{src}: [initial] pose: {pose!r}; the only value is \"own\" (the "
+                           "FMU starts from its own pose); or map x, y, psi instead")
+    speed = raw.get("speed")
+    preroll = speed == "preroll"
+    if isinstance(speed, str) and not preroll:
+        raise PortMapError(f"{src}: [initial] speed: {speed!r}; expected \"preroll\" or a "
+                           "table { variable = ..., unit = ... }")
+    values = {k: _entry(k, raw[k], "initial", src, True) for k in INITIAL_KEYS
+              if k in raw and not (k == "speed" and preroll)}
+    for b in values.values():
+        if b.safe is not None:
+            raise PortMapError(f"{src}: [initial] {b.name}: 'safe' applies to inputs only")
+    t = raw.get("preroll_time", DEFAULT_PREROLL)
+    if isinstance(t, bool) or not isinstance(t, int | float) or not 0 < t <= 600:
+        raise PortMapError(f"{src}: [initial] preroll_time: must be a number in (0, 600] s")
+    if "preroll_time" in raw and not preroll:
+        raise PortMapError(f"{src}: [initial] preroll_time is given but speed is not "
+                           "\"preroll\"")
+    return InitialSection(values, pose == "own", preroll, float(t))
 
 
 def declared_unit(var: Any) -> str:
@@ -212,31 +277,122 @@ def bind(pm: PortMap, md: Any, fmu_path: str | Path) -> PortMap:
                     f"{seen[b.variable]!r}"
                 )
             seen[b.variable] = b.name
-            fmu_decl = declared_unit(v)
-            fmu_unit = fmu_decl if b.fmu_unit == "\0" else b.fmu_unit
-            unit = fmu_unit if b.unit == "\0" else b.unit
-            if fmu_decl and normalize_unit(fmu_decl) != normalize_unit(fmu_unit):
-                problems.append(
-                    f"[{section}] {b.name}: unit mismatch, the map expects {b.variable!r} in "
-                    f"{fmu_unit!r} but {fmu} declares {fmu_decl!r}"
-                )
-            if b.identity and normalize_unit(unit) != normalize_unit(fmu_unit):
-                problems.append(
-                    f"[{section}] {b.name}: unit {unit!r} differs from fmu_unit {fmu_unit!r} "
-                    "but no scale/offset converts between them"
-                )
-            resolved[section].append(
-                Binding(
-                    b.name, b.variable, unit, fmu_unit, b.scale, b.offset, b.safe, b.description
-                )
-            )
+            resolved[section].append(_units(b, v, section, fmu, problems))
     for alias, var in pm.parameters.items():
         if var not in variables:
             problems.append(f"[parameters] {alias}: FMU variable {var!r} not found in {fmu}")
+    initial = pm.initial
+    if initial is not None:
+        values = {}
+        for key, b in initial.values.items():
+            v = variables.get(b.variable)
+            if v is None:
+                close = difflib.get_close_matches(b.variable, list(variables), n=3, cutoff=0.6)
+                hint = f" (did you mean {', '.join(map(repr, close))}?)" if close else ""
+                problems.append(f"[initial] {key}: FMU variable {b.variable!r} not found in "
+                                f"{fmu}{hint}")
+                continue
+            if not start_settable(v):
+                problems.append(
+                    f"[initial] {key}: FMU variable {b.variable!r} (causality {v.causality!r}, "
+                    f"variability {v.variability!r}, initial {v.initial!r}) is neither a "
+                    "parameter nor a variable whose start value may be set (initial = 'exact' "
+                    "or 'approx'); map another variable or use pose = \"own\" / speed = "
+                    "\"preroll\"")
+            values[key] = _units(b, v, "initial", fmu, problems)
+        initial = replace(initial, values=values)
     if problems:
         raise PortMapError(
             f"port map {pm.where} does not fit {Path(fmu_path)}:\n  - " + "\n  - ".join(problems)
         )
-    return PortMap(
-        tuple(resolved["inputs"]), tuple(resolved["outputs"]), pm.parameters, pm.model, pm.source
-    )
+    return PortMap(tuple(resolved["inputs"]), tuple(resolved["outputs"]), pm.parameters,
+                   pm.model, pm.source, initial)
+
+
+def start_settable(v: Any) -> bool:
+    """May the harness set this variable before initialization (FMI 2.0: a non-constant
+    parameter, or a variable with ``initial`` exact / approx)?"""
+    if v.variability == "constant" or v.type not in EXCHANGEABLE:
+        return False
+    return v.causality == "parameter" or (v.causality in ("local", "output")
+                                          and v.initial in ("exact", "approx"))
+
+
+def _units(b: Binding, v: Any, section: str, fmu: str, problems: list[str]) -> Binding:
+    """``b`` with its units filled in from the FMU; unit problems appended to ``problems``."""
+    fmu_decl = declared_unit(v)
+    fmu_unit = fmu_decl if b.fmu_unit == "\0" else b.fmu_unit
+    unit = fmu_unit if b.unit == "\0" else b.unit
+    if fmu_decl and normalize_unit(fmu_decl) != normalize_unit(fmu_unit):
+        problems.append(
+            f"[{section}] {b.name}: unit mismatch, the map expects {b.variable!r} in "
+            f"{fmu_unit!r} but {fmu} declares {fmu_decl!r}"
+        )
+    if b.identity and normalize_unit(unit) != normalize_unit(fmu_unit):
+        problems.append(
+            f"[{section}] {b.name}: unit {unit!r} differs from fmu_unit {fmu_unit!r} "
+            "but no scale/offset converts between them"
+        )
+    return replace(b, unit=unit, fmu_unit=fmu_unit)
+
+
+@dataclass(frozen=True)
+class InitialPlan:
+    """How the scenario's initial pose and speed reach one vehicle FMU (see :func:`initial_plan`).
+
+    ``legacy``: the parameters ``x0, y0, psi0, vx0`` (aliased by ``[parameters]``); else the
+    ``[initial]`` bindings, ``pose_own`` (rigid transform of the FMU's own pose) and
+    ``preroll`` (speed reached before t0 in ``preroll_time`` s)."""
+
+    legacy: bool
+    bindings: dict[str, Binding] = field(default_factory=dict)
+    pose_own: bool = False
+    preroll: bool = False
+    preroll_time: float = DEFAULT_PREROLL
+
+    def parameters(self, x: float, y: float, psi: float, speed: float) -> dict[str, float]:
+        """The values to set before initialization, keyed as the FMU unit resolves them."""
+        canon = {"x": x, "y": y, "psi": psi, "speed": speed}
+        if self.legacy:
+            return {LEGACY_INITIAL[k]: canon[k] for k in INITIAL_KEYS}
+        return {b.variable: (canon[k] - b.offset) / b.scale for k, b in self.bindings.items()}
+
+
+_FIX = ("add an [initial] section to the port map: x, y, psi = { variable = \"<parameter or "
+        "start value>\", unit = ..., scale = ..., offset = ... } or pose = \"own\" (the FMU "
+        "starts from its own pose; the harness maps it onto the scenario's by a rigid "
+        "transform); and speed = { variable = ... } or speed = \"preroll\" (the speed "
+        "controller brings the car to the scenario's speed before t = 0)")
+
+
+def initial_plan(pm: PortMap, md: Any, fmu_path: str | Path) -> InitialPlan:
+    """Check that ``pm`` (bound) settles the initial pose and speed; refuse with the fix."""
+    where = f"port map {pm.where} for {Path(fmu_path).name}"
+    ini = pm.initial
+    if ini is None:
+        params = {v.name for v in md.modelVariables if v.causality == "parameter"}
+        missing = [n for n in LEGACY_INITIAL.values() if pm.parameters.get(n, n) not in params]
+        if missing:
+            raise PortMapError(
+                f"{where}: the initial state is not settled: without an [initial] section the "
+                f"runner sets the parameters {', '.join(LEGACY_INITIAL.values())} (or their "
+                f"[parameters] aliases), and the FMU has no parameter for "
+                f"{', '.join(map(repr, missing))}; fix: {_FIX}")
+        return InitialPlan(legacy=True)
+    problems = []
+    pose = [k for k in ("x", "y", "psi") if k in ini.values]
+    if ini.pose_own and pose:
+        problems.append(f"pose = \"own\" and {', '.join(pose)} are both given: keep one")
+    elif not ini.pose_own and len(pose) < 3:
+        lack = [k for k in ("x", "y", "psi") if k not in pose]
+        problems.append(f"{', '.join(lack)} not settled: map {' and '.join(lack)} "
+                        "(= { variable = ... }) or set pose = \"own\"")
+    if not ini.preroll and "speed" not in ini.values:
+        problems.append("speed not settled: map speed = { variable = ... } or set "
+                        "speed = \"preroll\"")
+    if ini.preroll and not ini.pose_own:
+        problems.append("speed = \"preroll\" moves the car before t = 0, so the pose must be "
+                        "mapped from where it ends: set pose = \"own\"")
+    if problems:
+        raise PortMapError(f"{where}: [initial]: " + "; ".join(problems))
+    return InitialPlan(False, dict(ini.values), ini.pose_own, ini.preroll, ini.preroll_time)

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.cosim.system import ConfigError, System
+from harness.fmi.isolated import DEFAULT_TIMEOUT
 from harness.inputs import check_size
 from harness.outputs import atomic_path, atomic_write_text
 from harness.scenario import Scenario, ScenarioError
@@ -61,6 +62,8 @@ class Built:
     wheel_damping: float = 0.0
     #: the signal number when the run was stopped by Ctrl-C / SIGTERM (results are partial)
     interrupted: int | None = None
+    #: imperfections the run copes with (FMU diagnostics, fast path off, ...): run.json
+    warnings: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -76,6 +79,31 @@ class RunResult:
     series: dict[str, Any] = field(default_factory=dict)
     #: the signal number when Ctrl-C / SIGTERM stopped the run (results partial, not passed)
     interrupted: int | None = None
+    #: FMU diagnostics and fast-path notes of the run (scenario-file warnings: sc.warnings)
+    warnings: list[str] = field(default_factory=list)
+
+
+# -- FMU placement and initial state (issue 9) -------------------------------------------------
+@dataclass(frozen=True)
+class Placement:
+    """Where FMUs run: ``isolate`` True / False for all, None = out of process exactly for
+    the FMUs not built by this project (:func:`project_built`); ``timeout``: per-call watchdog
+    of out-of-process FMUs (s)."""
+
+    isolate: bool | None = None
+    timeout: float = DEFAULT_TIMEOUT
+
+
+def project_built(path: Path) -> bool:
+    """Built by this project: byte-identical (SHA-256) to an FMU of the same file name that
+    ``scmil build`` made in this checkout's build folder (``fmus/build/``, or its ``fmi3/``,
+    ``fmi2me/``, ``fmi3me/`` variants). A copy of it counts; a rebuilt-elsewhere, patched or
+    foreign FMU does not."""
+    from fmus.build import DEFAULT_OUT
+
+    name = Path(path).name
+    own = [p for p in (DEFAULT_OUT / name, *DEFAULT_OUT.glob(f"*/{name}")) if p.is_file()]
+    return bool(own) and _sha256(Path(path)) in {_sha256(p) for p in own}
 
 
 def _sha256(path: Path) -> str:
@@ -170,19 +198,21 @@ def _check_ports(con: Sequence[tuple[str, str]], fmus: Mapping[str, Any],
 
 def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
                  portmaps: Mapping[str, Path] | None = None,
-                 wheel_side_damping: bool = False) -> Built:
+                 wheel_side_damping: bool = False, placement: Placement | None = None) -> Built:
     """Units, connections and rates of the closed loop of ``sc``.
 
     ``fmu_paths`` / ``portmaps`` map a model name (Vehicle, Steering, SharedController) to its
     FMU and port map; the defaults are the project's built FMUs and
     ``harness/scenario/portmaps/``. A swapped-in FMU's map must alias the parameters the
-    runner sets (Vehicle: x0, y0, psi0, vx0, m) when the FMU names them differently. Any
+    runner sets (Vehicle: x0, y0, psi0, vx0, m) when the FMU names them differently, or say
+    in ``[initial]`` how the initial state reaches it (:func:`harness.fmi.portmap.initial_plan`).
+    ``placement``: which FMUs run in their own process (default: the foreign ones). Any
     FMI 2.0 / 3.0 co-simulation or Model Exchange FMU fits (:func:`harness.fmi.factory.open_fmu`
     picks the unit).
     """
-    from harness.fmi.factory import open_fmu
     from harness.fmi.fmu_unit import FmuUnit
-    from harness.fmi.portmap import load_portmap
+    from harness.fmi.isolated import open_unit
+    from harness.fmi.portmap import bind, identity_portmap, initial_plan, load_portmap
     from harness.scenario.bundled import PORTMAP_DIR
 
     if fmu_paths is None:
@@ -197,20 +227,30 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     rates = sc.rates
     road = sc.road()
 
+    placement = placement or Placement()
+    isolated: dict[str, bool] = {}
+
     def fmu(model: str, name: str, params: Mapping[str, float], step: float) -> FmuUnit:
         pm = maps[model]
         if model in (portmaps or {}) and not pm.is_file():
             raise ConfigError(f"port map for {model} not found: {pm}")
-        return open_fmu(fmu_paths[model], name=name, portmap=pm if pm.is_file() else None,
-                        parameters=params, step_size=step)
+        iso = placement.isolate
+        isolated[model] = iso = not project_built(fmu_paths[model]) if iso is None else iso
+        return open_unit(fmu_paths[model], name=name, portmap=pm if pm.is_file() else None,
+                         parameters=params, step_size=step, isolate=iso,
+                         timeout=placement.timeout)
 
     from harness.fmi.fmu_unit import check_archive
     # checked archives (not a zip, unsafe entries, bad modelDescription: a clear error)
     mds = {m: check_archive(fmu_paths[m]).model_description for m in FMU_MODELS}
     x0, y0, psi0 = road.to_global(sc.ego.s0, sc.ego.lateral_offset)
-    veh_params = _plant_parameters(sc, "Vehicle", mds["Vehicle"], {
-        "x0": x0, "y0": y0, "psi0": psi0 + sc.ego.heading_error, "vx0": sc.ego.speed},
-        aliases["Vehicle"])
+    psi0 += sc.ego.heading_error
+    vmap = maps["Vehicle"]
+    plan = initial_plan(bind(load_portmap(vmap), mds["Vehicle"], fmu_paths["Vehicle"])
+                        if vmap.is_file() else identity_portmap(mds["Vehicle"]),
+                        mds["Vehicle"], fmu_paths["Vehicle"])
+    veh_params = _plant_parameters(sc, "Vehicle", mds["Vehicle"], plan.parameters(
+        x0, y0, psi0, sc.ego.speed), aliases["Vehicle"])
     ste_params = _plant_parameters(sc, "Steering", mds["Steering"], {}, aliases["Steering"])
     ctl_md = mds["SharedController"]
     ctl_params = dict(sc.controller.parameters)
@@ -241,6 +281,10 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     risk = RiskUnit(sc.traffic, ego_length=sc.ego.length, ego_width=sc.ego.width,
                     step_size=rates["risk"])
     mass = veh_params.get("m", _fmu_start(mds["Vehicle"], aliases["Vehicle"].get("m", "m")))
+    if plan.pose_own:
+        from harness.scenario.initial_state import PoseFrame
+        vehicle = PoseFrame(vehicle, x0, y0, psi0, (plan.preroll_time, sc.ego.speed, mass)
+                            if plan.preroll else None)
     speed = SpeedUnit(sc.ego.target_speed, mass=mass, kp=sc.ego.kp, ki=sc.ego.ki,
         follow_lead=sc.ego.follow_lead, t_gap=sc.ego.time_gap, step_size=rates["speed"])
     driver = DriverUnit(road, sc.driver, {v.id: v.length for v in sc.traffic},
@@ -278,14 +322,21 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     for model, unit in (("Vehicle", vehicle), ("Steering", steering),
                         ("SharedController", controller)):
         p = Path(fmu_paths[model])
-        fmus_info[model] = {"path": str(p), "sha256": _sha256(p), "guid": unit.guid}
+        fmus_info[model] = {"path": str(p), "sha256": _sha256(p), "guid": unit.guid,
+                            "isolated": isolated[model]}
+    if plan.pose_own:
+        fmus_info["Vehicle"]["initial"] = {"pose": "own (rigid transform onto the scenario's)",
+                                           "preroll_s": plan.preroll_time if plan.preroll
+                                           else None}
     params = {"Vehicle": veh_params, "Steering": ste_params, "SharedController": ctl_params}
-    return Built(system, fmus_info, params, wheel_damping=wheel_damping)
+    warnings = [w for u in (vehicle, steering, controller) for w in getattr(u, "warnings", [])]
+    return Built(system, fmus_info, params, wheel_damping=wheel_damping, warnings=warnings)
 
 
 def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
                       progress: Callable[[float, float], None] | None = None,
                       portmaps: Mapping[str, Path] | None = None, can_link: bool = False,
+                      placement: Placement | None = None,
                       ) -> tuple[dict[str, Any], Built, str | None, float]:
     """Run ``sc``; returns (time series dict, built system, error text or None, wall time).
 
@@ -297,7 +348,8 @@ def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     from harness.cosim.master import Master, SimulationError
     from harness.cosim.recorder import Recorder
 
-    built = build_system(sc, fmu_paths, portmaps, wheel_side_damping=can_link)
+    built = build_system(sc, fmu_paths, portmaps, wheel_side_damping=can_link,
+                         placement=placement)
     n_signals = sum(len(u.outputs) for u in built.system.units.values())
     check_size(sc.duration / sc.record_step + 1, n_signals + 1,
                f"{sc.path}: scenario.record_step",
@@ -320,6 +372,7 @@ def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     rec = Recorder(interval=sc.record_step)
     error = None
     t0 = _time.perf_counter()
+    master = None
     try:
         # the progress hook also checks for Ctrl-C / SIGTERM (harness.cosim.interrupt)
         master = Master(built.system, recorder=rec, progress=STOP.progress(progress),
@@ -331,6 +384,9 @@ def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
         if isinstance(e, RunInterrupted):
             built.interrupted = e.signum
     finally:
+        off = getattr(master, "fast_path_off", None)
+        if off:
+            built.warnings.append(f"master fast path cannot apply (slower, same results): {off}")
         for bus in buses:
             bus.shutdown()
     wall = _time.perf_counter() - t0
@@ -408,7 +464,7 @@ def write_results(sc: Scenario, out: Path, series: Mapping[str, Any], built: Bui
         "completed": error is None,
         "error": error,
         "interrupted": None if built.interrupted is None else _signal_name(built.interrupted),
-        "warnings": list(sc.warnings),
+        "warnings": [*sc.warnings, *built.warnings],
     }
     atomic_write_text(out / "run.json", json.dumps(run, indent=2) + "\n")
     if figure and len(series.get("time", ())) >= 2:
@@ -422,7 +478,8 @@ def write_results(sc: Scenario, out: Path, series: Mapping[str, Any], built: Bui
 
 def run_scenario(sc: Scenario, out_root: Path | None, fmu_paths: Mapping[str, Path] | None = None,
                  progress: bool = False, figure: bool = True,
-                 portmaps: Mapping[str, Path] | None = None, can_link: bool = False) -> RunResult:
+                 portmaps: Mapping[str, Path] | None = None, can_link: bool = False,
+                 placement: Placement | None = None) -> RunResult:
     """Simulate, judge and (when ``out_root`` is given) write the results of one scenario."""
     bar = None
     cb = None
@@ -436,7 +493,8 @@ def run_scenario(sc: Scenario, out_root: Path | None, fmu_paths: Mapping[str, Pa
             bar.n = round(t, 3)
             bar.refresh()
     try:
-        series, built, error, wall = simulate_scenario(sc, fmu_paths, cb, portmaps, can_link)
+        series, built, error, wall = simulate_scenario(sc, fmu_paths, cb, portmaps, can_link,
+                                                       placement)
         if bar is not None and built.interrupted is None:
             bar.n = bar.total if bar.n else bar.n
     finally:
@@ -453,7 +511,7 @@ def run_scenario(sc: Scenario, out_root: Path | None, fmu_paths: Mapping[str, Pa
     t = series.get("time", ())
     sim_time = sc.duration if built.interrupted is None or not len(t) else float(t[-1])
     return RunResult(sc, out, metrics, verdicts, passed, error, wall, sim_time, series,
-                     built.interrupted)
+                     built.interrupted, list(built.warnings))
 
 
 def _signal_name(signum: int) -> str:
