@@ -355,7 +355,7 @@ def test_fast_path_drives_the_me_car_bit_identically(variants, built_fmus) -> No
     fmus = {**built_fmus, "Vehicle": variants["TpME3"]}
     runs = []
     for fast in (True, False):  # in this process (a foreign FMU would run in a worker)
-        built = build_system(sc, fmus, {"Vehicle": TP_MAP}, Placement(isolate=False))
+        built = build_system(sc, fmus, {"Vehicle": TP_MAP}, placement=Placement(isolate=False))
         master = Master(built.system, recorder=Recorder(interval=sc.record_step),
                         fast_path=fast)
         rec = master.run(5.0)
