@@ -21,6 +21,7 @@ from typing import Any
 
 from harness.outputs import atomic_path, atomic_write_text, prepare_out_dir
 from reports import reproduction
+from reports.can_trace import can_sections
 from reports.figures import LANE_WIDTH, plot_birds_eye, plot_figure4
 from reports.html import Image, Row, Section, flatten, render_html, write_html
 from reports.junit import Case, Suite, write_junit
@@ -99,7 +100,8 @@ def traceability(run: Mapping[str, Any]) -> list[tuple[str, list[tuple[str, str]
                                     for i, w in enumerate(warnings, 1)]))
     shown = {"git", "git_commit", "git_dirty", "commit", "date", "platform", "scenario",
              "scenario_path", "scenario_sha256", "scenario_file", "fmus", "versions",
-             "parameters", "compiler", "warnings"}
+             "parameters", "compiler", "warnings",
+             "hil"}  # hil: the CAN trace section shows it
     rest = {k: v for k, v in run.items() if k not in shown}
     if rest:
         groups.append(("Other run metadata", flatten(rest)))
@@ -211,6 +213,7 @@ def write_report(results_dir: str | Path, out_dir: str | Path | None = None,
     prepare_out_dir(out)  # before the rendering work
     with tempfile.TemporaryDirectory(prefix="scmil-report-") as tmp:
         sections = [scenario_section(r, Path(tmp)) for r in results]
+        sections += can_sections(results, Path(tmp))  # CAN trace / HiL timing (can_trace.py)
     uncovered = uncovered_section(results, cat)
     repro = reproduction.html(reproduction.rows(cat, {r.stem: r.metrics for r in results}))
     html = render_html("scmil V&V report", sections, subtitle=f"results {results_dir}",

@@ -13,6 +13,8 @@ from harness.can.bridge import FrameMonitor
 from harness.can.codec import (
     ASSIST_COMMAND,
     DRIVER_TORQUE,
+    DRIVER_VIEW,
+    VEHICLE_STATE,
     WHEEL_ANGLE,
     CanDatabase,
     DbcError,
@@ -76,9 +78,10 @@ def test_e2e_crc_covers_data_id_low_byte_first() -> None:
 
 # -- DBC -----------------------------------------------------------------------------------
 def test_dbc_frames(db: CanDatabase) -> None:
-    assert set(db.frames) == {ASSIST_COMMAND, WHEEL_ANGLE, DRIVER_TORQUE}
+    assert set(db.frames) == {ASSIST_COMMAND, WHEEL_ANGLE, DRIVER_TORQUE, VEHICLE_STATE,
+                              DRIVER_VIEW}
     ids = {f.frame_id for f in db.frames.values()}
-    assert len(ids) == 3 and len({f.data_id for f in db.frames.values()}) == 3
+    assert len(ids) == 5 and len({f.data_id for f in db.frames.values()}) == 5
     for f in db.frames.values():
         assert f.cycle_time == pytest.approx(0.01)
         assert not f.is_extended_id

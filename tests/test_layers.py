@@ -30,6 +30,9 @@ HARNESS_ROOMS: dict[str, set[str]] = {
                                   "harness.can", "reports", "fmus"},
     "harness.validation": LEAVES | {"harness.cosim", "harness.fmi", "harness.world",
                                     "harness.scenario", "reports", "fmus", "controller"},
+    # HiL over CAN: wheel node, paced loop, replay (runs the scenario's units on a bus)
+    "harness.hil": LEAVES | {"harness.cosim", "harness.fmi", "harness.world", "harness.can",
+                             "harness.scenario", "reports", "fmus"},
     "harness.commands": None,
     "harness.cli": {"harness.commands"},
 }

@@ -133,7 +133,9 @@ def test_junit_schema_rejects_malformed_reports(tmp_path: Path) -> None:
 def test_summary_json(rendered: tuple[Path, Path, str]) -> None:
     _, out, _ = rendered
     data = json.loads((out / "summary.json").read_text(encoding="utf-8"))
-    not_run = ids_for_scenario("lane_keep_curve") + ids_for_scenario("hands_off_lane_keep")
+    # HIL-DEADLINE: judged only by `scmil run --hil` runs (catalogue scenario "hil")
+    not_run = (ids_for_scenario("lane_keep_curve") + ids_for_scenario("hands_off_lane_keep")
+               + ids_for_scenario("hil"))
     assert data["passed"] is False and data["not_covered"] == not_run
     assert set(data["scenarios"]) == set(STEMS)
     sc = data["scenarios"]["overtake_low_risk"]

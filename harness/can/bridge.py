@@ -55,6 +55,7 @@ from harness.can.codec import (
     Mode,
 )
 from harness.can.config import BridgeConfig, CanConfigError, Supervision, load_config
+from harness.can.trace import TraceWriter
 from harness.cosim.unit import Port, PythonUnit
 
 log = logging.getLogger(__name__)
@@ -215,6 +216,7 @@ class CanWheelUnit(PythonUnit):
         name: str = "can",
         clock: Callable[[], float] = _time.monotonic,
         sleep: Callable[[float], None] = _time.sleep,
+        trace: TraceWriter | None = None,
     ) -> None:
         cfg = config if config is not None else BridgeConfig()
         dbc = dbc if dbc is not None else cfg.dbc
@@ -287,6 +289,8 @@ class CanWheelUnit(PythonUnit):
             for s, m in zip(self.rx_specs, self.monitors, strict=True)
         }
         self.events: list[CanEvent] = []
+        self.trace = trace  # every frame sent / read, stamped with simulated time
+        self._trace_epoch = _time.time()
         self._reset_state(0.0)
 
     @classmethod
@@ -307,6 +311,7 @@ class CanWheelUnit(PythonUnit):
         self.tx_counter = 0
         self.tx_errors = 0
         self.bus_errors = 0
+        self._error_frames = 0
         self._rx_failing = self._tx_failing = False
         self.t_sent = 0.0
         self.mode_sent = Mode.OFF
@@ -376,7 +381,7 @@ class CanWheelUnit(PythonUnit):
         by_id = self._by_id
         for _ in range(MAX_FRAMES_PER_STEP):
             try:
-                msg = self.bus.recv(timeout=0.0)
+                msg = self._next_frame()
             except can.CanError as e:  # interface down etc.: the timeouts take it from here
                 self.bus_errors += 1
                 (log.debug if self._rx_failing else log.warning)(
@@ -387,8 +392,13 @@ class CanWheelUnit(PythonUnit):
             self._rx_failing = False
             if msg is None:
                 break
-            if msg.is_error_frame:
+            self._trace_rx(msg, t)
+            if msg.is_error_frame:  # e.g. bus-off / error passive reported by the interface
                 self.bus_errors += 1
+                (log.debug if self._error_frames else log.warning)(
+                    "CAN error frame at t = %.3f s: %s", t, msg
+                )
+                self._error_frames += 1
                 continue
             if msg.is_remote_frame:
                 continue
@@ -501,7 +511,7 @@ class CanWheelUnit(PythonUnit):
         msg = self.db.encode(self.tx_spec.name, values, self.tx_counter)
         self.tx_counter = (self.tx_counter + 1) % COUNTER_MODULO
         try:
-            self.bus.send(msg, timeout=0.001)
+            self._transmit(msg)
         except can.CanError as e:
             self.tx_errors += 1
             (log.debug if self._tx_failing else log.warning)(
@@ -510,6 +520,21 @@ class CanWheelUnit(PythonUnit):
             self._tx_failing = True
         else:
             self._tx_failing = False
+
+    def _next_frame(self) -> can.Message | None:
+        """The next received frame, without blocking (a subclass may buffer them)."""
+        return self.bus.recv(timeout=0.0)
+
+    def _trace_rx(self, msg: can.Message, t: float) -> None:
+        if self.trace is not None:
+            self.trace.add(msg, is_rx=True, stamp=self._trace_epoch + t)
+
+    def _transmit(self, msg: can.Message) -> None:
+        """Send one frame (raises ``can.CanError``) and trace it."""
+        self.bus.send(msg, timeout=0.001)
+        if self.trace is not None:
+            t = self._t_rx if self._t_rx is not None else 0.0
+            self.trace.add(msg, is_rx=False, stamp=self._trace_epoch + t)
 
     def _pace(self, t: float, h: float) -> None:
         """Sleep until the wall clock reaches simulated time ``t + h`` (real-time runs).

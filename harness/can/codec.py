@@ -26,8 +26,12 @@ DBC_PATH = Path(__file__).with_name("scmil.dbc")
 ASSIST_COMMAND = "SCMIL_AssistCommand"
 WHEEL_ANGLE = "SCMIL_WheelAngle"
 DRIVER_TORQUE = "SCMIL_DriverTorque"
+VEHICLE_STATE = "SCMIL_VehicleState"  # loop -> wheel: Fyf (aligning torque), s
+DRIVER_VIEW = "SCMIL_DriverView"  # loop -> wheel: what a driver model at the wheel perceives
 
 COUNTER_MODULO = 16
+#: signals a sender may leave out (encoded as 0): the round-trip echo is informative only
+OPTIONAL_SIGNALS = frozenset({"CmdCounterEcho"})
 
 
 class Mode(IntEnum):
@@ -49,6 +53,7 @@ class FaultKind(IntEnum):
     COUNTER_JUMP = 3  # alive counter jumped by more than the allowed delta
     CRC = 4  # E2E CRC mismatch
     DLC = 5  # wrong data length
+    LATE = 6  # the wheel's answer came too long after the command (HiL round trip)
 
     @property
     def label(self) -> str:
@@ -149,9 +154,11 @@ class CanDatabase:
         Values outside a signal's [min, max] raise (cantools strict mode): the caller limits.
         """
         spec = self[name]
+        optional = {s.name: 0 for s in spec.message.signals if s.name in OPTIONAL_SIGNALS}
         data = bytearray(
             spec.message.encode(
-                {**values, "CRC": 0, "AliveCounter": counter % COUNTER_MODULO}, strict=True
+                {**optional, **values, "CRC": 0, "AliveCounter": counter % COUNTER_MODULO},
+                strict=True,
             )
         )
         data[0] = e2e_crc(spec.data_id, data[1:])

@@ -8,6 +8,7 @@ Errors name the file and the key.
 from __future__ import annotations
 
 import math
+import socket
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -87,12 +88,18 @@ class BusConfig:
         if can_filters is not None:
             kwargs["can_filters"] = list(can_filters)
         try:
-            return can.Bus(interface=self.interface, channel=self.channel, **kwargs)
+            bus = can.Bus(interface=self.interface, channel=self.channel, **kwargs)
         except Exception as e:  # python-can raises CanError, ImportError, OSError, ValueError
             raise CanConfigError(
                 f"cannot open CAN bus interface={self.interface!r} channel={self.channel!r}: "
                 f"{type(e).__name__}: {e}"
             ) from e
+        sock = getattr(bus, "socket", None)
+        if self.interface == "remote" and isinstance(sock, socket.socket):
+            # python-can-remote's client leaves Nagle on: two small frames sent back to back
+            # would wait for the first one's (delayed) ACK, milliseconds on loopback
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        return bus
 
 
 @dataclass(frozen=True)
@@ -109,6 +116,7 @@ _KEYS = {
     "bus": {"interface", "channel", "bitrate"},  # plus free interface options
     "bridge": {"dbc", "realtime", "step", "steering_ratio"},
     "supervision": {f for f in Supervision.__dataclass_fields__},
+    "hil": {"miss_after", "wait_wheel", "max_round_trip", "rt_priority"},  # hil.loop
 }
 
 
@@ -121,7 +129,7 @@ def load_config(path: str | Path = DEFAULT_CONFIG) -> BridgeConfig:
         if sec in data and not isinstance(data[sec], dict):
             raise CanConfigError(f"CAN config {path}: [{sec}] must be a table, got "
                                  f"{data[sec]!r}")
-    for sec in ("bridge", "supervision"):
+    for sec in ("bridge", "supervision", "hil"):
         for key in data.get(sec, {}):
             if key not in _KEYS[sec]:
                 problems.append(

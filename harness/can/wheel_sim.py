@@ -219,6 +219,8 @@ class WheelSimulator(PythonUnit):
             k: min(max(v, spec.signal_range(k)[0]), spec.signal_range(k)[1])
             for k, v in values.items()
         }
+        if frame == WHEEL_ANGLE:  # echo for the loop's round-trip measurement
+            values["CmdCounterEcho"] = self._cmd_counter or 0
         msg = self.db.encode(frame, values, counter)
         if "corrupt_crc" in active:
             msg.data[0] ^= 0x5A
@@ -228,6 +230,10 @@ class WheelSimulator(PythonUnit):
                 is_extended_id=msg.is_extended_id,
                 data=msg.data[:-1],
             )
+        self._transmit(t, msg)
+
+    def _transmit(self, t: float, msg: can.Message) -> None:
+        """Put one encoded frame on the bus (a subclass may delay or drop it)."""
         self.bus.send(msg)
         self.n_tx += 1
 

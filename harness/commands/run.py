@@ -98,7 +98,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fmu-timeout", type=float, default=DEFAULT_TIMEOUT, metavar="S",
                     help="watchdog per call of an out-of-process FMU (default "
                          f"{DEFAULT_TIMEOUT:g} s; initialization: at least {INIT_TIMEOUT:g} s)")
+    # --- HiL (harness/hil): options and their checks ---
+    ap.add_argument("--hil", action="store_true",
+                    help="hardware in the loop: the loop paced to the wall clock, the steering "
+                         "wheel (`scmil wheel` or a real one) on the CAN bus of --bus")
+    ap.add_argument("--bus", type=Path, default=None, metavar="CONFIG",
+                    help="CAN configuration TOML for --hil (default harness/can/hil.toml: "
+                         "python-can-remote on 127.0.0.1:54701)")
     args = ap.parse_args(argv)
+    if args.bus is not None and not args.hil:
+        ap.error("--bus needs --hil")
+    if args.hil and args.can_link:
+        ap.error("--hil and --can-link exclude each other")
+    if args.hil:
+        from harness.hil.loop import load_hil_config
+        args.hil_config = load_hil_config(args.bus)  # a bad file: scmil: error: ..., exit 2
+    # --- end HiL ---
     # every input and the output folder are checked before any work
     if not (args.fmu_timeout > 0 and math.isfinite(args.fmu_timeout)):
         raise ConfigError(f"{args.fmu_timeout}: must be a positive number of seconds",
@@ -131,12 +146,14 @@ def _run_all(args: argparse.Namespace, scenarios: list[Scenario], out: Path,
     for sc in scenarios:
         for w in sc.warnings:
             print(f"scmil: warning: {w}", file=sys.stderr)
+        hil = args.hil_config.session(out / sc.stem) if args.hil else None  # HiL
         with STOP.deferred():  # Ctrl-C / SIGTERM: this run stops and writes what it has
             try:
                 r = run_scenario(sc, out, fmu_paths, progress=not args.no_progress,
                                  figure=not args.no_figure, portmaps=portmaps,
                                  can_link=args.can_link,
-                                 placement=Placement(args.isolate, args.fmu_timeout))
+                                 placement=Placement(args.isolate, args.fmu_timeout),
+                                 hil=hil)
             except UserError as e:  # this one cannot be built: run the rest
                 print(cli_message(e), file=sys.stderr)
                 status = 2
@@ -144,6 +161,8 @@ def _run_all(args: argparse.Namespace, scenarios: list[Scenario], out: Path,
         if r is not None:
             results.append(r)
             _print_result(r)
+            if hil is not None:
+                _print_hil(hil)
             if not r.passed:
                 status = max(status, 1)
         if STOP.signum is not None:
@@ -153,6 +172,18 @@ def _run_all(args: argparse.Namespace, scenarios: list[Scenario], out: Path,
             STOP.raise_if_pending()
     add_baselines(results)
     return status
+
+
+def _print_hil(hil: object) -> None:
+    """The HiL timing line (``harness.hil.loop.HilSession``)."""
+    tm = hil.summary().get("timing")
+    if not tm:
+        return
+    lat, rtt = tm["lateness_ms"], tm["rtt_ms"]
+    print(f"  HiL: lateness p50 {_fmt(lat['p50'])} / p99 {_fmt(lat['p99'])} / max "
+          f"{_fmt(lat['max'])} ms, {tm['misses']} of {tm['steps']} steps > "
+          f"{tm['miss_after_ms']:g} ms; round trip p50 {_fmt(rtt['p50'])} / p99 "
+          f"{_fmt(rtt['p99'])} ms")
 
 
 def _print_result(r: RunResult) -> None:

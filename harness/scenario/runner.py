@@ -337,6 +337,7 @@ def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
                       progress: Callable[[float, float], None] | None = None,
                       portmaps: Mapping[str, Path] | None = None, can_link: bool = False,
                       placement: Placement | None = None,
+                      hil: Any = None, trace_dir: Path | None = None,
                       ) -> tuple[dict[str, Any], Built, str | None, float]:
     """Run ``sc``; returns (time series dict, built system, error text or None, wall time).
 
@@ -348,7 +349,8 @@ def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     from harness.cosim.master import Master, SimulationError
     from harness.cosim.recorder import Recorder
 
-    built = build_system(sc, fmu_paths, portmaps, wheel_side_damping=can_link,
+    built = build_system(sc, fmu_paths, portmaps,
+                         wheel_side_damping=can_link or hil is not None,  # HiL: wheel damps
                          placement=placement)
     n_signals = sum(len(u.outputs) for u in built.system.units.values())
     check_size(sc.duration / sc.record_step + 1, n_signals + 1,
@@ -356,6 +358,7 @@ def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
                f"recording {sc.duration:g} s every {sc.record_step:g} s", ScenarioError,
                "record less often or simulate a shorter duration")
     buses: tuple[Any, ...] = ()
+    closers: list[Callable[[], None]] = []
     if can_link:
         import uuid
 
@@ -365,10 +368,17 @@ def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
 
         channel = f"scmil-{uuid.uuid4().hex[:12]}"  # private to this run
         buses = tuple(can.Bus(interface="virtual", channel=channel) for _ in range(2))
-        built.system = insert_can_link(built.system, *buses,
+        trace = None
+        if trace_dir is not None:  # can.blf / can.asc of the link (simulated-time stamps)
+            from harness.can.trace import TraceWriter
+            trace = TraceWriter(trace_dir)
+            closers.append(trace.close)
+        built.system = insert_can_link(built.system, *buses, trace=trace,
                                        wheel_damping=built.wheel_damping).system
         built.link = (f"CAN (python-can virtual bus {channel!r}, harness/can/scmil.dbc); LoHA "
                       f"damping {built.wheel_damping:g} N.m.s/rad closed by the wheel at 1 kHz")
+    if hil is not None:  # --- HiL (harness.hil.loop.HilSession): the wheel is on a bus ---
+        hil.attach(built)
     rec = Recorder(interval=sc.record_step)
     error = None
     t0 = _time.perf_counter()
@@ -389,6 +399,10 @@ def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
             built.warnings.append(f"master fast path cannot apply (slower, same results): {off}")
         for bus in buses:
             bus.shutdown()
+        for close in closers:
+            close()
+        if hil is not None:  # --- HiL: trace closed, bus released (also on Ctrl-C) ---
+            hil.close()
     wall = _time.perf_counter() - t0
     series = {k: v.copy() for k, v in rec.as_dict().items()}
     return series, built, error, wall
@@ -479,7 +493,7 @@ def write_results(sc: Scenario, out: Path, series: Mapping[str, Any], built: Bui
 def run_scenario(sc: Scenario, out_root: Path | None, fmu_paths: Mapping[str, Path] | None = None,
                  progress: bool = False, figure: bool = True,
                  portmaps: Mapping[str, Path] | None = None, can_link: bool = False,
-                 placement: Placement | None = None) -> RunResult:
+                 placement: Placement | None = None, hil: Any = None) -> RunResult:
     """Simulate, judge and (when ``out_root`` is given) write the results of one scenario."""
     bar = None
     cb = None
@@ -493,14 +507,17 @@ def run_scenario(sc: Scenario, out_root: Path | None, fmu_paths: Mapping[str, Pa
             bar.n = round(t, 3)
             bar.refresh()
     try:
+        trace_dir = Path(out_root) / sc.stem if can_link and out_root is not None else None
         series, built, error, wall = simulate_scenario(sc, fmu_paths, cb, portmaps, can_link,
-                                                       placement)
+                                                       placement, hil, trace_dir)
         if bar is not None and built.interrupted is None:
             bar.n = bar.total if bar.n else bar.n
     finally:
         if bar is not None:
             bar.close()
     metrics, verdicts, passed = judge(sc, series)
+    if hil is not None:  # --- HiL: deadline figures join the metrics, HIL-DEADLINE verdict ---
+        metrics, verdicts, passed = hil.judge(metrics, verdicts, passed)
     passed = passed and error is None
     out = None
     if out_root is not None:
@@ -508,6 +525,8 @@ def run_scenario(sc: Scenario, out_root: Path | None, fmu_paths: Mapping[str, Pa
         # interrupted: write what is there quickly (the report redraws the figure)
         write_results(sc, out, series, built, metrics, verdicts, passed, error, wall,
                       figure and built.interrupted is None)
+        if hil is not None:  # --- HiL: the "hil" block of run.json ---
+            hil.write(out)
     t = series.get("time", ())
     sim_time = sc.duration if built.interrupted is None or not len(t) else float(t[-1])
     return RunResult(sc, out, metrics, verdicts, passed, error, wall, sim_time, series,

@@ -1,0 +1,279 @@
+"""``scmil run SCENARIO --hil``: the loop (vehicle, controller, world) against the wall clock,
+the steering wheel on a CAN bus in another process (``scmil wheel``) or a real wheel.
+
+:func:`hil_system` takes the scenario's closed loop and moves the wheel units (Steering FMU and
+driver) out: what they sent the loop now comes from a :class:`~harness.can.hil_bridge.HilBridge`
+(``theta, omega, T_driver`` and ``delta = theta/ratio`` for the vehicle), what they read from the
+loop goes to the bridge, which sends it (``SCMIL_VehicleState`` / ``SCMIL_DriverView``) with the
+controller's command. :class:`HilSession` is what ``harness.scenario.runner`` is handed: it opens
+the bus, waits for the wheel, inserts the bridge, adds the deadline figures to the metrics (and
+the ``HIL-DEADLINE`` verdict), writes ``can.blf`` / ``can.asc`` and the ``hil`` block of run.json.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import logging
+import os
+import time
+import tomllib
+from collections.abc import Iterator, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+
+from harness.can.bus_server import set_realtime
+from harness.can.codec import WHEEL_ANGLE, CanDatabase, FrameError
+from harness.can.config import BridgeConfig, BusConfig, CanConfigError, Supervision, load_config
+from harness.can.hil_bridge import HilBridge
+from harness.can.trace import TraceWriter
+from harness.cosim.system import ConfigError, Connection, System
+
+log = logging.getLogger(__name__)
+
+#: the units the wheel node holds instead of the loop
+WHEEL_UNITS = ("steering", "driver")
+COMMAND = ("T_assist", "LoHA", "LoSA")
+#: requirement judged on every HiL run (reports/requirements.toml)
+DEADLINE_REQUIREMENT = "HIL-DEADLINE"
+
+
+def hil_system(system: System, bridge: HilBridge, controller: str = "controller") -> System:
+    """``system`` with the wheel units replaced by ``bridge`` (see module doc)."""
+    ins = {p.name for p in bridge.inputs}
+    outs = {p.name for p in bridge.outputs}
+    conns: list[Connection] = []
+    fed: set[str] = set()
+    for c in system.connections:
+        src_w, dst_w = c.src_unit in WHEEL_UNITS, c.dst_unit in WHEEL_UNITS
+        if src_w and dst_w:
+            continue  # stays inside the wheel
+        if dst_w:  # the wheel needs it: over the bus, once
+            if c.dst_port in ins and c.dst_port not in fed:
+                conns.append(Connection(c.src_unit, c.src_port, bridge.name, c.dst_port))
+                fed.add(c.dst_port)
+            continue
+        if src_w:
+            if c.src_port not in outs:
+                raise ConfigError(f"HiL: the loop reads {c.src} ({c}), which the wheel does not "
+                                  f"send (the bridge outputs {', '.join(sorted(outs))})")
+            conns.append(Connection(bridge.name, c.src_port, c.dst_unit, c.dst_port, c.delayed))
+            continue
+        conns.append(c)
+    ctl_out = {p.name for p in system.units[controller].outputs}
+    for p in COMMAND:
+        if p not in fed and p in ctl_out:
+            conns.append(Connection(controller, p, bridge.name, p))
+    units = [u for n, u in system.units.items() if n not in WHEEL_UNITS]
+    steps = {n: system.comm_step(n) for n in system.units if n not in WHEEL_UNITS}
+    steps[bridge.name] = bridge.step_size
+    new = System([*units, bridge], conns, system.base_step, steps)
+    new.fixed = {k: v for k, v in system.fixed.items() if k[0] not in WHEEL_UNITS}
+    return new
+
+
+def steering_ratio(built: Any) -> float:
+    """The Steering FMU's ``ratio`` as the run sets it (the bridge's delta = theta / ratio)."""
+    over = built.parameters.get("Steering", {})
+    if "ratio" in over:
+        return float(over["ratio"])
+    md = built.system.units["steering"].model_description
+    return float(next(v.start for v in md.modelVariables if v.name == "ratio"))
+
+
+class HilError(CanConfigError):
+    """A HiL run that cannot start (no wheel on the bus, ...)."""
+
+
+def wait_for_wheel(bus: can.BusABC, db: CanDatabase, timeout: float, where: str) -> None:
+    """Return once a valid ``SCMIL_WheelAngle`` frame arrived, else :class:`HilError`."""
+    fid = db[WHEEL_ANGLE].frame_id
+    end = time.monotonic() + timeout
+    while (left := end - time.monotonic()) > 0:
+        msg = bus.recv(timeout=left)
+        if msg is None or msg.arbitration_id != fid or msg.is_error_frame:
+            continue
+        try:
+            db.decode(msg)
+            return
+        except FrameError:
+            continue
+    raise HilError(f"no valid {WHEEL_ANGLE} frame from the wheel within {timeout:g} s: start the "
+                   "wheel (`scmil wheel --bus CONFIG`) or check the bus", where=where)
+
+
+class HilSession:
+    """Plumbing of one HiL (or replay) run for ``harness.scenario.runner``."""
+
+    def __init__(self, bus_config: BusConfig, out_dir: str | Path | None = None, *,
+                 supervision: Supervision | None = None, miss_after: float = 0.001,
+                 wait_wheel: float = 10.0, paced: bool = True,
+                 max_round_trip: float | None = 0.015, rt_priority: int = 0,
+                 source: Iterator[Sequence[can.Message]] | None = None,
+                 link: str | None = None, tx_log: list[can.Message] | None = None,
+                 send_stamps: Iterator[float] | None = None) -> None:
+        self.bus_config = bus_config
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        self.supervision = supervision
+        self.miss_after, self.wait_wheel = miss_after, wait_wheel
+        self.paced, self.source = paced, source
+        self.max_round_trip = max_round_trip
+        self.rt_priority = rt_priority if paced else 0
+        self._sched: tuple[int, Any] | None = None
+        self.rt_refused: str | None = None
+        self.link = link
+        self.tx_log, self.send_stamps = tx_log, send_stamps
+        self.bus: can.BusABC | None = None
+        self.trace: TraceWriter | None = None
+        self.bridge: HilBridge | None = None
+
+    @property
+    def where(self) -> str:
+        b = self.bus_config
+        return f"CAN bus {b.interface}:{b.channel}"
+
+    def attach(self, built: Any) -> None:
+        db = CanDatabase()
+        ratio = steering_ratio(built)
+        if self.rt_priority:  # for the run only (restored in close)
+            self._sched = (os.sched_getscheduler(0), os.sched_getparam(0))
+            self.rt_refused = set_realtime(self.rt_priority)
+        self.bus = self.bus_config.open()
+        try:
+            if self.source is None:
+                wait_for_wheel(self.bus, db, self.wait_wheel, self.where)
+            if self.out_dir is not None:
+                self.trace = TraceWriter(self.out_dir)
+            kw = {} if self.supervision is None else {"supervision": self.supervision}
+            self.bridge = HilBridge(self.bus, paced=self.paced, miss_after=self.miss_after,
+                                    trace=self.trace, source=self.source, dbc=db,
+                                    max_round_trip=self.max_round_trip, tx_log=self.tx_log,
+                                    send_stamps=self.send_stamps,
+                                    steering_ratio=ratio, **kw)
+            built.system = hil_system(built.system, self.bridge)
+        except BaseException:
+            self.close()
+            raise
+        if self.paced:  # what exists now lives for the run: keep it out of the collector
+            gc.collect()
+            gc.freeze()
+        built.link = self.link or (
+            f"HiL: CAN bus {self.bus_config.interface} {self.bus_config.channel!s} "
+            "(harness/can/scmil.dbc); loop paced to the wall clock, wheel in another node; "
+            f"controller B_loha = 0, the wheel closes the LoHA damping "
+            f"({getattr(built, 'wheel_damping', 0.0):g} N.m.s/rad in this scenario)")
+
+    def close(self) -> None:
+        if self._sched is not None:
+            os.sched_setscheduler(0, *self._sched)
+            self._sched = None
+        if self.trace is not None:
+            self.trace.close()
+        if self.bus is not None:
+            try:
+                self.bus.shutdown()
+            except Exception as e:  # noqa: BLE001 - e.g. the bus server is gone already
+                log.warning("CAN bus shutdown failed: %s: %s", type(e).__name__, e)
+                can.BusABC.shutdown(self.bus)  # marked shut down: no second try at exit
+            self.bus = None
+
+    # -- figures --------------------------------------------------------------------------
+    def summary(self) -> dict[str, Any]:
+        br = self.bridge
+        if br is None:
+            return {}
+        timing = br.timing() if self.paced else {}
+        counts = {k: sum(m.counts[k] for m in br.monitors) for k in br.monitors[0].counts}
+        return {
+            "bus": {"interface": self.bus_config.interface,
+                    "channel": str(self.bus_config.channel)},
+            "dbc": str(br.db.path),
+            "paced": self.paced,
+            "rt_priority": self.rt_priority if not self.rt_refused else self.rt_refused,
+            "timing": timing,
+            "supervision": {"config": asdict(br.sup), "counts": counts, "bus_errors": br.bus_errors,
+                            "tx_errors": br.tx_errors,
+                            "events": [{"time": e.time, "frame_id": e.frame_id,
+                                        "frame": e.frame, "kind": e.kind.label,
+                                        "detail": e.detail} for e in br.events[:500]]},
+            "trace": [p.name for p in self.trace.paths] if self.trace is not None else [],
+            "trace_frames": self.trace.count if self.trace is not None else 0,
+        }
+
+    def metrics(self) -> dict[str, float]:
+        if self.bridge is None or not self.paced:
+            return {}
+        tm = self.bridge.timing()
+        nan = float("nan")
+
+        def f(v: Any) -> float:
+            return nan if v is None else float(v)
+
+        return {"hil_miss_rate": f(tm["miss_rate"]), "hil_misses": float(tm["misses"]),
+                "hil_lateness_p50_ms": f(tm["lateness_ms"]["p50"]),
+                "hil_lateness_p99_ms": f(tm["lateness_ms"]["p99"]),
+                "hil_lateness_max_ms": f(tm["lateness_ms"]["max"]),
+                "hil_rtt_p50_ms": f(tm["rtt_ms"]["p50"]),
+                "hil_rtt_p99_ms": f(tm["rtt_ms"]["p99"])}
+
+    def judge(self, metrics: dict[str, float], verdicts: list[Any], passed: bool
+              ) -> tuple[dict[str, float], list[Any], bool]:
+        """Add the deadline figures to the metrics and the HIL-DEADLINE verdict (paced runs)."""
+        from reports.requirements import evaluate
+
+        extra = self.metrics()
+        if not extra:
+            return metrics, verdicts, passed
+        metrics = {**metrics, **extra}
+        new = evaluate([DEADLINE_REQUIREMENT], extra)
+        return metrics, [*verdicts, *new], passed and all(v.passed for v in new)
+
+    def write(self, out: str | Path) -> None:
+        """The ``hil`` block of ``out/run.json``."""
+        path = Path(out) / "run.json"
+        run = json.loads(path.read_text(encoding="utf-8"))
+        run["hil"] = self.summary()
+        path.write_text(json.dumps(run, indent=2, default=str) + "\n", encoding="utf-8")
+
+
+DEFAULT_HIL_CONFIG = Path(__file__).resolve().parents[1] / "can" / "hil.toml"
+
+
+@dataclass(frozen=True)
+class HilConfig:
+    """``--bus CONFIG``: the bus and supervision (``harness.can.config``) + ``[hil]``."""
+
+    bridge: BridgeConfig
+    miss_after: float = 0.001
+    wait_wheel: float = 10.0
+    max_round_trip: float = 0.015
+    rt_priority: int = 0
+
+    def session(self, out_dir: str | Path | None) -> HilSession:
+        return HilSession(self.bridge.bus, out_dir, supervision=self.bridge.supervision,
+                          miss_after=self.miss_after, wait_wheel=self.wait_wheel,
+                          max_round_trip=self.max_round_trip, rt_priority=self.rt_priority)
+
+
+def load_hil_config(path: str | Path | None = None) -> HilConfig:
+    """Read a HiL CAN configuration (format: ``harness/can/hil.toml``)."""
+    path = Path(path) if path is not None else DEFAULT_HIL_CONFIG
+    cfg = load_config(path)
+    with path.open("rb") as f:
+        sec = tomllib.load(f).get("hil", {})
+    values = {}
+    for key, default in (("miss_after", 0.001), ("wait_wheel", 10.0),
+                         ("max_round_trip", 0.015)):
+        v = sec.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not v > 0:
+            raise CanConfigError(f"[hil] {key} must be a positive number of seconds, got {v!r}",
+                                 where=str(path))
+        values[key] = float(v)
+    prio = sec.get("rt_priority", 0)
+    if isinstance(prio, bool) or not isinstance(prio, int) or not 0 <= prio <= 99:
+        raise CanConfigError(f"[hil] rt_priority must be an integer 0..99 (0: off), got "
+                             f"{prio!r}", where=str(path))
+    return HilConfig(cfg, **values, rt_priority=prio)
