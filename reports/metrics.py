@@ -39,6 +39,13 @@ METRIC_NAMES: frozenset[str] = frozenset({
     "solve_cpu_time_p99", "omega_abs_max_released", "omega_damping_released", "loha_at_release",
 })
 
+#: measured by a real-time HiL run itself (``harness.hil.loop.HilSession.metrics``: lateness of
+#: its steps against the wall clock, frame round trips), not from the time series
+HIL_METRIC_NAMES: frozenset[str] = frozenset({
+    "hil_miss_rate", "hil_misses", "hil_lateness_p50_ms", "hil_lateness_p99_ms",
+    "hil_lateness_max_ms", "hil_rtt_p50_ms", "hil_rtt_p99_ms",
+})
+
 
 def _edge(
     t: np.ndarray,

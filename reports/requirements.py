@@ -161,9 +161,9 @@ def _number(value: Any, where: str) -> float:
 
 
 def _check_metric(name: str, label: str) -> None:
-    from reports.metrics import METRIC_NAMES
+    from reports.metrics import HIL_METRIC_NAMES, METRIC_NAMES
 
-    if name not in METRIC_NAMES:
+    if name not in METRIC_NAMES | HIL_METRIC_NAMES:
         close = difflib.get_close_matches(name, sorted(METRIC_NAMES), n=1, cutoff=0.6)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise CatalogueError(f"{label}: key 'metric': {name!r} is not a metric reports/"

@@ -154,6 +154,8 @@ def test_hil_run_records_timing_and_deadline_verdict(lane_keep) -> None:
     ids = [v["id"] for v in metrics["verdicts"]]
     assert "HIL-DEADLINE" in ids
     assert metrics["metrics"]["hil_miss_rate"] == pytest.approx(tm["miss_rate"])
+    from reports.metrics import HIL_METRIC_NAMES
+    assert set(lane_keep[3].metrics()) == HIL_METRIC_NAMES  # what a catalogue may name
 
 
 def test_traces_open_with_python_can_readers_and_decode_with_the_dbc(lane_keep) -> None:

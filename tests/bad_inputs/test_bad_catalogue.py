@@ -92,11 +92,11 @@ def test_bad_catalogue_file(scmil, tmp_path: Path, make, names: tuple[str, ...])
 
 
 def test_shipped_catalogue_names_only_existing_metrics() -> None:
-    from reports.metrics import METRIC_NAMES
+    from reports.metrics import HIL_METRIC_NAMES, METRIC_NAMES
     from reports.requirements import load_catalogue
 
     used = {r.metric for r in load_catalogue().values()}
-    assert used <= METRIC_NAMES and len(used) >= 10
+    assert used <= METRIC_NAMES | HIL_METRIC_NAMES and len(used) >= 10
 
 
 def test_metric_names_are_what_compute_metrics_measures() -> None:
