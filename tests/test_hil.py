@@ -387,8 +387,9 @@ def test_hil_without_a_wheel_is_a_clear_error(server, cfg_dir, built_fmus, tmp_p
     (("wheel", "--inject", "crc"), "crc needs a start time"),
     (("wheel", "--inject", "delay@1s"), "delay needs a time"),
     (("wheel", "--inject", "drop=200%"), "drop needs a probability"),
-    (("wheel", "--bus", "/nonexistent.toml"), "does not exist"),
-    (("run", "lane_keep_curve", "--hil", "--bus", "/nonexistent.toml"), "does not exist"),
+    (("wheel", "--bus", "/nonexistent.toml"), "/nonexistent.toml: CAN config not found"),
+    (("run", "lane_keep_curve", "--hil", "--bus", "/nonexistent.toml"),
+     "/nonexistent.toml: CAN config not found"),
     (("replay", "/nonexistent.blf", "--scenario", "lane_keep_curve"), "no such trace file"),
 ])
 def test_bad_hil_input_exits_2_with_one_line(args, words) -> None:
