@@ -27,6 +27,7 @@ from reports.html import Image, Row, Section, flatten, render_html, write_html
 from reports.junit import Case, Suite, write_junit
 from reports.requirements import Requirement, load_catalogue
 from reports.results import ScenarioResult, load_results
+from reports.sweep_results import is_sweep
 
 NOT_RECORDED = "not recorded"
 
@@ -232,7 +233,8 @@ def write_report(results_dir: str | Path, out_dir: str | Path | None = None,
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="scmil report", description=__doc__.splitlines()[0])
-    ap.add_argument("results", type=Path, help="results folder written by 'scmil run'")
+    ap.add_argument("results", type=Path,
+                    help="results folder written by 'scmil run' or 'scmil sweep'")
     ap.add_argument("--out", type=Path, help="where to write the report (default: RESULTS)")
     ap.add_argument("--catalogue", type=Path, help="requirements catalogue (default: shipped)")
     ap.add_argument("--strict", action="store_true",
@@ -240,6 +242,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.out is not None:
         prepare_out_dir(args.out)  # before any work
+    if is_sweep(args.results):
+        return _sweep_main(args)
     cat = load_catalogue(args.catalogue)
     paths = write_report(args.results, args.out, cat)
     data = json.loads(paths["summary"].read_text(encoding="utf-8"))
@@ -252,6 +256,26 @@ def main(argv: list[str] | None = None) -> int:
               + (f"; NOT A PASS: {sc['run_error']}" if sc["run_error"] else ""))
     if data["not_covered"]:
         print(f"not covered by these results: {', '.join(data['not_covered'])}")
+    print(f"report: {paths['html']}")
+    print(f"junit:  {paths['junit']}")
+    print(f"json:   {paths['summary']}")
+    return 1 if args.strict and not data["passed"] else 0
+
+
+def _sweep_main(args: argparse.Namespace) -> int:
+    """The report of a sweep folder (:mod:`reports.sweep_report`)."""
+    from reports.sweep_report import write_sweep_report
+
+    paths = write_sweep_report(args.results, args.out, load_catalogue(args.catalogue))
+    data = json.loads(paths["summary"].read_text(encoding="utf-8"))
+    for stem, sc in data["scenarios"].items():
+        st = ", ".join(f"{v} {k}" for k, v in sc["statuses"].items() if v)
+        print(f"{stem}: {sc['runs']} runs ({st})")
+        for rid, r in sc["requirements"].items():
+            lo, hi = r["ci95"]
+            mark = "ok  " if r["passed_threshold"] else "FAIL"
+            print(f"  {mark} {rid:<18} pass rate {100 * r['rate']:5.1f} % "
+                  f"[{100 * lo:.1f}, {100 * hi:.1f}] (threshold {100 * r['threshold']:g} %)")
     print(f"report: {paths['html']}")
     print(f"junit:  {paths['junit']}")
     print(f"json:   {paths['summary']}")

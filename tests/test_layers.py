@@ -33,6 +33,8 @@ HARNESS_ROOMS: dict[str, set[str]] = {
     # HiL over CAN: wheel node, paced loop, replay (runs the scenario's units on a bus)
     "harness.hil": LEAVES | {"harness.cosim", "harness.fmi", "harness.world", "harness.can",
                              "harness.scenario", "reports", "fmus"},
+    "harness.sweep": LEAVES | {"harness.cosim", "harness.fmi", "harness.world",
+                               "harness.scenario", "reports", "fmus"},
     "harness.commands": None,
     "harness.cli": {"harness.commands"},
 }

@@ -41,6 +41,10 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("bench", "mpc"): ("harness.commands.bench_mpc", "benchmark the generated MPC solve time"),
     ("bench", "scenarios"): ("harness.commands.bench_scenarios",
                              "wall time and real-time factor"),
+    ("sweep",): ("harness.commands.sweep",
+                 "run a sweep / Monte Carlo of scenarios on Dask into a results store"),
+    ("bench", "sweep"): ("harness.commands.bench_sweep",
+                         "sweep throughput (runs/min, 1 vs 2 workers) and per-run fixed cost"),
 }
 
 

@@ -320,8 +320,41 @@ class FmuUnit(Unit):
             raise self._fail(call, st)
 
     # -- life cycle ---------------------------------------------------------------------------
+    #: keep the instance (and its extracted binary) at :meth:`terminate`: the next
+    #: :meth:`initialize` resets it with ``fmi2Reset`` instead of extracting and instantiating
+    #: again (sweeps run many scenarios on one set of units); :meth:`release` frees it. Only
+    #: for FMI 2.0 co-simulation units (:attr:`supports_reuse`); others ignore it.
+    keep_instance: bool = False
+
+    @property
+    def supports_reuse(self) -> bool:
+        return type(self)._open is FmuUnit._open
+
+    def reconfigure(self, parameters: Mapping[str, float] | None = None,
+                    step_size: float | None = None) -> None:
+        """New parameters (checked as at construction) and step for the next run of a unit
+        whose instance is kept; takes effect at the next :meth:`initialize`."""
+        self.parameters = self._resolve_parameters(parameters or {})
+        self.step_size = step_size
+
+    def release(self) -> None:
+        """Free a kept instance (as :meth:`terminate` does for a unit that is not kept)."""
+        self.keep_instance = False
+        self.terminate()
+
     def initialize(self, t0: float) -> None:
         self._t = t0
+        if self._fmu is not None and self._state == "kept":
+            self.messages.clear()
+            if self._fmu._functions["fmi2Reset"](self._comp) <= 1:
+                self._state = "instantiated"
+                self._setup2(t0)
+                self._state = "initialized"
+                return
+            self.logger.warning("%s: fmi2Reset failed; instantiating again", self.name)
+            keep, self.keep_instance = self.keep_instance, False
+            self.terminate()  # free the instance, then the full path below
+            self.keep_instance = keep
         self._extract()
         self._open(t0)
         self._state = "initialized"
@@ -378,8 +411,13 @@ class FmuUnit(Unit):
         """FMI 2.0 co-simulation: instantiate, parameters, initialization mode."""
         fmu = self._load(FMU2Slave)
         f = fmu._functions
-        comp = self._instantiate2(fmu, "fmi2Instantiate")
+        self._instantiate2(fmu, "fmi2Instantiate")
         self._doStep = f["fmi2DoStep"]
+        self._setup2(t0)
+
+    def _setup2(self, t0: float) -> None:
+        """FMI 2.0 co-simulation, instantiated (or reset): experiment, parameters, init mode."""
+        f, comp = self._fmu._functions, self._comp
         self._check("fmi2SetupExperiment", f["fmi2SetupExperiment"], comp, 0, 0.0, t0, 0, 0.0)
         self._set_parameters()
         self._check("fmi2EnterInitializationMode", f["fmi2EnterInitializationMode"], comp)
@@ -513,6 +551,16 @@ class FmuUnit(Unit):
                 self.logger.warning("%s: could not command safe state %s: %s", self.name, b.name, e)
 
     def terminate(self) -> None:
+        if (self.keep_instance and self.supports_reuse and self._fmu is not None
+                and self._state != "fatal"):
+            if self._state == "initialized":
+                st = self._fmu._functions["fmi2Terminate"](self._comp)
+                if st > 1:
+                    self.logger.warning(
+                        "%s: fmi2Terminate returned %s", self.name, _STATUS[min(st, 5)]
+                    )
+            self._state = "kept"  # fmi2Reset is allowed from here (and after an error)
+            return
         fmu, self._fmu = self._fmu, None
         p = self._PREFIX
         if fmu is not None:

@@ -1,4 +1,4 @@
-"""Where the bundled data lives: scenarios, the project's FMU port maps, input profiles."""
+"""Where the bundled data lives: scenarios, sweeps, the project's FMU port maps, input profiles."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ HERE = Path(__file__).resolve().parent
 SCENARIO_DIR = HERE / "scenarios"
 PORTMAP_DIR = HERE / "portmaps"
 PROFILE_DIR = HERE / "profiles"
+SWEEP_DIR = HERE / "sweeps"
 
 
 def default_portmap(model_name: str) -> Path | None:

@@ -369,6 +369,7 @@ _DRIVER_NUM = {  # key: (lo, hi)
     "ratio": (1.0, 40.0),
     "wheelbase": (1.0, 6.0),
     "k_us": (-0.05, 0.05),
+    "tau_nm": (0.0, 1.0),
 }
 
 
@@ -488,11 +489,25 @@ def _check_layout(c: _Ctx, lanes: int, lane_width: float, ego: EgoSpec,
 def load_scenario(path: str | Path, catalogue: Mapping[str, Any] | None = None) -> Scenario:
     """Read and validate a scenario file. ``catalogue``: requirement IDs known (default: the
     project's ``reports/requirements.toml``)."""
+    path, data = read_scenario_data(path)
+    return scenario_from_data(data, path, catalogue)
+
+
+def read_scenario_data(path: str | Path) -> tuple[Path, dict[str, Any]]:
+    """The raw TOML tables of a scenario file (a bare name means a bundled scenario), for
+    tools that modify a scenario before validating it (sweeps)."""
     path = Path(path)
     if not path.is_file() and not path.suffix and (SCENARIO_DIR / f"{path}.toml").is_file():
         path = SCENARIO_DIR / f"{path}.toml"  # a bare name means a bundled scenario
+    return path, read_toml(path, "scenario file", ScenarioError)
+
+
+def scenario_from_data(data: Mapping[str, Any], path: str | Path,
+                       catalogue: Mapping[str, Any] | None = None) -> Scenario:
+    """Validate scenario tables (as read from TOML) into a :class:`Scenario`; errors name
+    ``path`` as the file."""
+    path = Path(path)
     c = _Ctx(path)
-    data = read_toml(path, "scenario file", ScenarioError)
     c.table(data, "", _TOP, {"scenario", "road", "ego"})
 
     sc = c.table(

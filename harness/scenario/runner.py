@@ -25,7 +25,7 @@ import re
 import subprocess
 import sys
 import time as _time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping, MutableMapping, Sequence
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -92,6 +92,8 @@ class Placement:
 
     isolate: bool | None = None
     timeout: float = DEFAULT_TIMEOUT
+    #: per model name, overriding ``isolate`` (sweeps decide on the submitting machine)
+    models: Mapping[str, bool] = field(default_factory=dict)
 
 
 def project_built(path: Path) -> bool:
@@ -198,7 +200,8 @@ def _check_ports(con: Sequence[tuple[str, str]], fmus: Mapping[str, Any],
 
 def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
                  portmaps: Mapping[str, Path] | None = None,
-                 wheel_side_damping: bool = False, placement: Placement | None = None) -> Built:
+                 wheel_side_damping: bool = False, placement: Placement | None = None,
+                 pool: MutableMapping[str, Any] | None = None) -> Built:
     """Units, connections and rates of the closed loop of ``sc``.
 
     ``fmu_paths`` / ``portmaps`` map a model name (Vehicle, Steering, SharedController) to its
@@ -209,6 +212,12 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     ``placement``: which FMUs run in their own process (default: the foreign ones). Any
     FMI 2.0 / 3.0 co-simulation or Model Exchange FMU fits (:func:`harness.fmi.factory.open_fmu`
     picks the unit).
+
+    ``pool`` (model name -> FmuUnit, filled here): FMU units to reuse across runs (sweeps).
+    A pooled unit of the same FMU file is reconfigured with this scenario's parameters and
+    keeps its instance (reset with fmi2Reset at initialize) instead of being built again;
+    units that cannot be reset that way (FMI 3.0, Model Exchange, out of process) are built
+    every run.
     """
     from harness.fmi.fmu_unit import FmuUnit
     from harness.fmi.isolated import open_unit
@@ -230,19 +239,37 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     placement = placement or Placement()
     isolated: dict[str, bool] = {}
 
+    def pooled(model: str) -> FmuUnit | None:
+        unit = (pool or {}).get(model)
+        return unit if unit is not None and unit.path == Path(fmu_paths[model]) else None
+
     def fmu(model: str, name: str, params: Mapping[str, float], step: float) -> FmuUnit:
+        unit = pooled(model)
+        if unit is not None:
+            isolated[model] = False
+            unit.reconfigure(params, step)
+            return unit
         pm = maps[model]
         if model in (portmaps or {}) and not pm.is_file():
             raise ConfigError(f"port map for {model} not found: {pm}")
-        iso = placement.isolate
+        iso = placement.models.get(model, placement.isolate)
         isolated[model] = iso = not project_built(fmu_paths[model]) if iso is None else iso
-        return open_unit(fmu_paths[model], name=name, portmap=pm if pm.is_file() else None,
+        unit = open_unit(fmu_paths[model], name=name, portmap=pm if pm.is_file() else None,
                          parameters=params, step_size=step, isolate=iso,
                          timeout=placement.timeout)
+        if pool is not None and getattr(unit, "supports_reuse", False):
+            unit.keep_instance = True
+            old = pool.get(model)
+            if old is not None:  # another FMU file for this model: free the old instance
+                old.release()
+            pool[model] = unit
+        return unit
 
     from harness.fmi.fmu_unit import check_archive
-    # checked archives (not a zip, unsafe entries, bad modelDescription: a clear error)
-    mds = {m: check_archive(fmu_paths[m]).model_description for m in FMU_MODELS}
+    # checked archives (not a zip, unsafe entries, bad modelDescription: a clear error); a
+    # pooled unit's was checked when it was built
+    mds = {m: pooled(m).model_description if pooled(m) is not None
+           else check_archive(fmu_paths[m]).model_description for m in FMU_MODELS}
     x0, y0, psi0 = road.to_global(sc.ego.s0, sc.ego.lateral_offset)
     psi0 += sc.ego.heading_error
     vmap = maps["Vehicle"]
@@ -338,12 +365,14 @@ def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
                       portmaps: Mapping[str, Path] | None = None, can_link: bool = False,
                       placement: Placement | None = None,
                       hil: Any = None, trace_dir: Path | None = None,
+                      pool: MutableMapping[str, Any] | None = None,
                       ) -> tuple[dict[str, Any], Built, str | None, float]:
     """Run ``sc``; returns (time series dict, built system, error text or None, wall time).
 
     ``can_link``: the controller reads the wheel and commands the assist through a python-can
     virtual bus (the DBC's frames with counter + CRC and the bridge's supervision) instead of
-    directly (:func:`harness.can.link.insert_can_link`).
+    directly (:func:`harness.can.link.insert_can_link`). ``pool``: FMU units reused across
+    runs (see :func:`build_system`).
     """
     from harness.cosim.interrupt import STOP, RunInterrupted
     from harness.cosim.master import Master, SimulationError
@@ -351,7 +380,7 @@ def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
 
     built = build_system(sc, fmu_paths, portmaps,
                          wheel_side_damping=can_link or hil is not None,  # HiL: wheel damps
-                         placement=placement)
+                         placement=placement, pool=pool)
     n_signals = sum(len(u.outputs) for u in built.system.units.values())
     check_size(sc.duration / sc.record_step + 1, n_signals + 1,
                f"{sc.path}: scenario.record_step",
