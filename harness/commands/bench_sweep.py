@@ -13,7 +13,8 @@ processes (``--runs`` runs each, nothing kept but the rows). Printed:
   ``--repeat`` with the worker's reused units, and once with fresh units for comparison;
 - the median wall and thread-CPU time per run, the CPU-bound capacity of 2 dedicated cores
   (2 x 60 / CPU per run) and the load average: wall-clock figures drop when other processes
-  share the cores, CPU figures much less.
+  share the cores, CPU figures much less; and how busy the workers were (sum of run wall
+  times over workers x elapsed time: what is missing to 100 % is Dask and client overhead).
 
 Goals (issue 13, 2-core machine): >= 300 S1 runs/min with 2 workers, efficiency >= 85 %,
 fixed cost <= 50 ms. The machine is shared: rerun when the figures look noisy.
@@ -67,8 +68,9 @@ def _throughput(workers: int, runs: int, seed: int, tmp: Path, paths: dict,
     from harness.sweep.store import Store
 
     rows = sorted(Store(tmp / f"out_{workers}").read().to_pylist(), key=lambda r: r["index"])
+    busy = sum(r["wall_time"] for r in rows[workers:]) / (workers * (done[-1] - warm))
     rows = rows[workers:]  # without the first runs (extraction, instantiation)
-    return {"workers": workers, "runs": runs, "total_s": total,
+    return {"worker_busy": busy, "workers": workers, "runs": runs, "total_s": total,
             "runs_per_min_overall": 60.0 * runs / total, "runs_per_min": steady,
             "run_wall_median_s": statistics.median(r["wall_time"] for r in rows),
             "run_cpu_median_s": statistics.median(r["cpu_time"] for r in rows),
@@ -128,6 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"per run: wall {rows[0]['run_wall_median_s']:.3f} / {rows[1]['run_wall_median_s']:.3f}"
           f" s, CPU of its thread {cpu1:.3f} / {cpu2:.3f} s (1 / 2 workers, medians); "
           f"CPU-bound capacity with 2 dedicated cores: {2 * 60 / cpu2:.0f} runs/min")
+    print(f"workers busy running a run (the rest is Dask + client overhead): "
+          f"{100 * rows[0]['worker_busy']:.0f} % / {100 * rows[1]['worker_busy']:.0f} %")
     print(f"per-run fixed cost (S1 cut to 10 ms, reused units): median "
           f"{fixed['fixed_cost_ms']:.1f} ms wall ({fixed['fixed_cost_cpu_ms']:.1f} ms CPU), p90 "
           f"{fixed['fixed_cost_p90_ms']:.1f} ms (fresh units: {fixed['cold_cost_ms']:.0f} ms)")
