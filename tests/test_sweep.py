@@ -38,6 +38,8 @@ samples = {samples}
 seed = {seed}
 [set]
 "scenario.duration" = {duration}
+# the lane change at 1 s whatever S1's own intention time is (it is being retuned)
+"driver.event" = [{{ action = "lane_change", at_time = 1.0 }}]
 [[param]]
 name = "mass_scale"
 path = "plant.Vehicle.m.scale"
