@@ -280,7 +280,8 @@ def scenario_section(res: SweepResults, stem: str, rows: list[dict[str, Any]],
         notes.append(f"incomplete sweep: {len(rows)} of {expected} runs recorded; run the same "
                      "'scmil sweep' command again to finish it")
     desc = (f"{len(rows)} runs: " + ", ".join(f"{v} {k}" for k, v in statuses.items())
-            + f"; a requirement passes when its pass rate is ≥ {100 * threshold:g} %")
+            + f"; a requirement passes when its pass rate reaches its threshold (default "
+              f"{100 * threshold:g} %)")
     section = Section(anchor=stem, title=f"Scenario {stem}", rows=table, images=images,
                       trace=trace, notes=notes, description=desc)
     doc = {"runs": len(rows), "statuses": statuses, "requirements": rates,
@@ -318,8 +319,10 @@ def write_sweep_report(folder: str | Path, out_dir: str | Path | None = None,
                             if p.get("values") is not None else
                             f"{p['distribution']} {p['args']}") for p in res.params)
     html = render_html(f"scmil sweep report: {man.get('name')}", sections,
-                       subtitle=f"{res.folder} · design {man.get('design')}, seed "
-                                f"{man.get('seed')} · {params}",
+                       subtitle=f"{res.folder} · "
+                                + (f"design {man.get('design')}, seed {man.get('seed')} · "
+                                   if any(p.get("values") is None for p in res.params) else
+                                   "full grid · ") + params,
                        words=("scenario", "requirement"))
     suites = []
     for stem, sec in zip([s for s in stems if s in docs], sections, strict=True):
