@@ -27,7 +27,7 @@ from harness.commands.sweep import fmus_for_sweep
 from harness.commands.sweep import main as sweep_main
 from harness.sweep.execute import run_sweep
 from harness.sweep.spec import SweepError, load_sweep
-from harness.sweep.store import TIMING_COLUMNS, Store
+from harness.sweep.store import Store, is_timing_column
 
 BIN = Path(sys.executable).parent
 SMALL = """[sweep]
@@ -218,8 +218,9 @@ def local_sweeps(tmp_path_factory, fmus) -> tuple[Path, Path, Path]:
 def test_same_seed_gives_the_same_store_with_1_or_2_workers(local_sweeps) -> None:
     _, one, two = local_sweeps
     a, b = _table(one), _table(two)
-    cols = [c for c in a.column_names if c not in TIMING_COLUMNS]
-    assert sorted(cols) == sorted(c for c in b.column_names if c not in TIMING_COLUMNS)
+    cols = [c for c in a.column_names if not is_timing_column(c)]
+    assert sorted(cols) == sorted(c for c in b.column_names if not is_timing_column(c))
+    assert "metric.solve_cpu_time_p99" not in cols and "metric.e_y_abs_max" in cols
     # NaN metrics (events that never happened) compare equal through JSON's "NaN"
     assert json.dumps(a.select(cols).to_pylist()) == json.dumps(b.select(cols).to_pylist())
     assert len(set(b.column("worker").to_pylist())) == 2  # both workers took part
@@ -257,6 +258,8 @@ def test_a_sampled_scenario_reruns_as_a_plain_scenario(local_sweeps, tmp_path: P
     doc = json.loads((tmp_path / row["run_id"] / "metrics.json").read_text())
     # fresh units in `scmil run` vs reused ones on the worker: the same numbers exactly
     for k, v in doc["metrics"].items():
+        if is_timing_column(f"metric.{k}"):
+            continue  # computing times of the solver: the clock, not the run
         ref = row[f"metric.{k}"]
         assert (v is None and not math.isfinite(ref)) or v == ref, k
 

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.errors import UserError
+from harness.outputs import atomic_write_text
 from harness.sweep.spec import Run, SweepSpec
 from harness.sweep.store import Store, flatten_row
 from harness.sweep.worker import FmuCache, Worst, run_one
@@ -71,9 +72,7 @@ def write_scenarios(spec: SweepSpec, store: Store) -> None:
         shown = ", ".join(f"{k} = {v:.6g}" for k, v in run.values.items())
         head = (f"# sweep {spec.name!r} ({spec.path.name}), run {run.index} ({run.run_id}):\n"
                 f"# scenario {run.scenario} with {shown or 'no varied values'}\n")
-        tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text(head + tomli_w.dumps(dict(run.data)), encoding="utf-8")
-        os.replace(tmp, path)
+        atomic_write_text(path, head + tomli_w.dumps(dict(run.data)))
 
 
 def _task(run: Run, spec: SweepSpec, keep: str, worst: int, token: str) -> dict[str, Any]:

@@ -19,9 +19,7 @@ part and runs only the ids not there yet.
 
 from __future__ import annotations
 
-import fcntl
 import json
-import os
 import uuid
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -31,12 +29,31 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from harness.errors import UserError
+from harness.outputs import OutputLock, atomic_path, atomic_write_text, prepare_out_dir
 from reports.sweep_results import read_runs
 
 #: columns that depend on the machine and the moment, not on the run's parameters
 TIMING_COLUMNS = ("wall_time", "cpu_time", "worker")
-#: time-series columns measured on the wall clock (computing times of the controller FMU)
+#: time-series columns measured on the clock (computing times of the controller FMU); metrics
+#: named after them, and the margins of requirements on those metrics, are timing too
 TIMING_SERIES = ("solve_time", "solve_cpu_time", "step_time")
+
+
+def is_timing_column(column: str, catalogue: Mapping[str, Any] | None = None) -> bool:
+    """True for a store column that measures the machine rather than the run (see above)."""
+    if column in TIMING_COLUMNS:
+        return True
+    kind, _, name = column.partition(".")
+    if kind == "metric":
+        return name.startswith(TIMING_SERIES)
+    if kind == "margin":
+        if catalogue is None:
+            from reports.requirements import load_catalogue
+
+            catalogue = load_catalogue()
+        req = catalogue.get(name)
+        return req is not None and req.metric.startswith(TIMING_SERIES)
+    return False
 
 
 class StoreError(UserError):
@@ -82,31 +99,22 @@ class Store:
                                  "use another --out folder", where=str(self.root))
 
     def prepare(self, manifest: Mapping[str, Any], spec_text: str) -> None:
-        """Check (see :meth:`check`), create the folder, test it is writable, write the
-        manifest."""
+        """Check (see :meth:`check`), create the folder (tested writable), take its lock (one
+        writer at a time; released by :meth:`close`), write the manifest."""
         self.check(manifest)
-        try:
-            for d in (self.root, self.runs_dir, self.series_dir, self.scenario_dir):
-                d.mkdir(parents=True, exist_ok=True)
-            probe = self.root / f".write-test-{uuid.uuid4().hex}"
-            probe.write_text("")
-            probe.unlink()
-            self._lock = open(self.root / ".sweep.lock", "w")  # noqa: SIM115 - held until exit
-        except OSError as e:
-            raise StoreError(f"cannot write there: {e.strerror}", where=str(self.root)) from None
-        try:
-            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            raise StoreError("another 'scmil sweep' is writing into this folder",
-                             where=str(self.root)) from None
-        _atomic_text(self.root / "sweep.json", json.dumps(manifest, indent=2) + "\n")
-        _atomic_text(self.root / "sweep.toml", spec_text)
+        prepare_out_dir(self.root)
+        self._lock = OutputLock(self.root)
+        self._lock.acquire()
+        for d in (self.runs_dir, self.series_dir, self.scenario_dir):
+            d.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(self.root / "sweep.json", json.dumps(manifest, indent=2) + "\n")
+        atomic_write_text(self.root / "sweep.toml", spec_text)
 
     def close(self) -> None:
         """Release the folder's lock."""
         lock = getattr(self, "_lock", None)
         if lock is not None:
-            lock.close()
+            lock.release()
             self._lock = None
 
     def parts(self) -> list[Path]:
@@ -127,7 +135,7 @@ class Store:
         name = f"part-{len(self.parts()):06d}-{uuid.uuid4().hex[:8]}.parquet"
         keys = list(dict.fromkeys(k for r in rows for k in r))  # rows of several scenarios
         table = pa.table({k: [r.get(k) for r in rows] for k in keys})  # differ in columns
-        _atomic_table(self.runs_dir / name, table)
+        _write_table(self.runs_dir / name, table)
 
     def compact(self) -> None:
         """Every part into one, rows in index order (the sweep's order, whatever the workers)."""
@@ -136,14 +144,14 @@ class Store:
         if table is None or len(parts) <= 1 and _sorted(table):
             return
         final = self.runs_dir / "part-000000-all.parquet"
-        _atomic_table(final, table.sort_by("index"))  # a kill before the unlinks: rows dedup
+        _write_table(final, table.sort_by("index"))  # a kill before the unlinks: rows dedup
         for p in parts:
             if p != final:
                 p.unlink(missing_ok=True)
 
     def write_series(self, run_id: str, series: Mapping[str, Any]) -> Path:
         path = self.series_dir / f"{run_id}.parquet"
-        _atomic_table(path, pa.table({k: pa.array(v) for k, v in series.items()}))
+        _write_table(path, pa.table({k: pa.array(v) for k, v in series.items()}))
         return path
 
     def drop_series(self, run_id: str) -> None:
@@ -159,13 +167,6 @@ def _sorted(table: pa.Table) -> bool:
     return idx == sorted(idx)
 
 
-def _atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-
-
-def _atomic_table(path: Path, table: pa.Table) -> None:
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)
+def _write_table(path: Path, table: pa.Table) -> None:
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp)

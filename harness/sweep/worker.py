@@ -31,6 +31,7 @@ import numpy as np
 from distributed import WorkerPlugin
 
 from harness.errors import UserError
+from harness.outputs import atomic_path
 
 STATUSES = ("passed", "failed", "aborted", "crashed")
 #: extra wall time a stuck run gets past its timeout before the watchdog kills the process
@@ -57,9 +58,8 @@ def cached_fmu(sha: str, blob: bytes) -> Path:
         return path
     if hashlib.sha256(blob).hexdigest() != sha:
         raise RuntimeError(f"FMU bytes do not match their hash {sha[:12]}")
-    tmp = path.with_name(f".{sha}.{os.getpid()}.{threading.get_ident()}.tmp")
-    tmp.write_bytes(blob)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(blob)
     return path
 
 
