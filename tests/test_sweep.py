@@ -360,9 +360,13 @@ def crashing_vehicle(tmp_path_factory, built_fmus) -> Path:
     return build_fmu(spec, tmp_path_factory.mktemp("crash_fmu"))
 
 
+@pytest.mark.parametrize("isolate", ["--no-isolate", None])
 def test_a_crashing_fmu_run_is_recorded_and_the_others_finish(tmp_path: Path,
                                                               crashing_vehicle: Path,
-                                                              capsys) -> None:
+                                                              capsys, isolate) -> None:
+    """In the worker process (--no-isolate) the segfault kills the Dask worker: the run is
+    retried once on another worker, then recorded; by default a foreign FMU runs in its own
+    process (harness.fmi.isolated) and only that process dies."""
     text = """[sweep]
 name = "crash"
 scenarios = ["overtake_high_risk"]
@@ -376,13 +380,22 @@ values = [1500.0, 2500.0, 1600.0, 1700.0]
     spec_file = _spec(tmp_path, text=text)
     out = tmp_path / "out"
     rc = sweep_main([str(spec_file), "--out", str(out), "--workers", "2", "--no-progress",
-                     "--fmu", f"Vehicle={crashing_vehicle}"])
+                     "--fmu", f"Vehicle={crashing_vehicle}", *([isolate] if isolate else [])])
     assert rc == 1
     rows = _table(out).to_pylist()
     assert [r["status"] for r in rows][1] == "crashed"
     assert all(r["status"] in ("passed", "failed") for i, r in enumerate(rows) if i != 1)
-    assert "worker process died" in rows[1]["error"]
-    assert rows[1]["param.m"] == 2500.0 and rows[1]["metric.losa_min"] is None
+    if isolate:  # the Dask worker died, twice
+        assert "worker process died running this run" in rows[1]["error"]
+        assert "also when retried" in rows[1]["error"]
+    else:  # the FMU's own process died; the Dask worker lives on
+        assert "killed by signal 11 (SIGSEGV)" in rows[1]["error"]
+        assert rows[1]["worker"] is not None
+    assert rows[1]["param.m"] == 2500.0
+    if isolate:  # nothing came back from the dead worker
+        assert rows[1]["metric.losa_min"] is None
+    else:  # the results up to the crash (t > 0.2 s) are kept, as in `scmil run`
+        assert 0.2 <= rows[1]["sim_time"] < 0.5
     assert "aborted or crashed" in capsys.readouterr().err
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import math
 import signal
 import sys
 from collections.abc import Mapping
@@ -23,7 +24,8 @@ from pathlib import Path
 
 from harness.commands.run import _model_paths
 from harness.cosim.system import ConfigError
-from harness.scenario.runner import FMU_MODELS
+from harness.fmi.isolated import DEFAULT_TIMEOUT
+from harness.scenario.runner import FMU_MODELS, project_built
 from harness.sweep.execute import KEEP_SERIES, run_sweep
 from harness.sweep.spec import check_fmu_parameters, load_sweep
 
@@ -60,7 +62,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("--fmu", action="append", default=[], metavar="MODEL=PATH",
                     help=f"use this FMU for MODEL ({', '.join(FMU_MODELS)}); repeatable")
+    iso = ap.add_mutually_exclusive_group()
+    iso.add_argument("--isolate", dest="isolate", action="store_true", default=None,
+                     help="run every FMU in its own process on the worker (default: only FMUs "
+                          "not built by this project; those are not reused between runs)")
+    iso.add_argument("--no-isolate", dest="isolate", action="store_false",
+                     help="every FMU in the worker process (a crash kills the worker: the run "
+                          "is retried once, then recorded as crashed)")
+    ap.add_argument("--fmu-timeout", type=float, default=DEFAULT_TIMEOUT, metavar="S",
+                    help=f"watchdog per call of an out-of-process FMU (default "
+                         f"{DEFAULT_TIMEOUT:g} s)")
     args = ap.parse_args(argv)
+    if not (args.fmu_timeout > 0 and math.isfinite(args.fmu_timeout)):
+        raise ConfigError(f"{args.fmu_timeout}: must be a positive number of seconds",
+                          where="--fmu-timeout")
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers {args.workers}: must be >= 1")
     if args.workers is not None and args.scheduler:
@@ -68,6 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.worst < 1:
         raise ConfigError(f"--worst {args.worst}: must be >= 1")
     paths, hashes = fmus_for_sweep(_model_paths(args.fmu, "--fmu"))
+    # decided here, where fmus/build is: a worker sees only cached copies named by hash
+    isolate = {m: (not project_built(p)) if args.isolate is None else args.isolate
+               for m, p in paths.items()}
     spec = load_sweep(args.spec, hashes)
     check_fmu_parameters(spec, paths)
     design = (f", design {spec.design}, seed {spec.seed}"
@@ -85,7 +103,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         out = run_sweep(spec, args.out, paths, hashes, workers=args.workers,
                         scheduler=args.scheduler, keep_series=args.keep_series,
-                        worst=args.worst, progress=not args.no_progress)
+                        worst=args.worst, progress=not args.no_progress, isolate=isolate,
+                        fmu_timeout=args.fmu_timeout)
     finally:
         signal.signal(signal.SIGTERM, previous)
     counts = ", ".join(f"{v} {k}" for k, v in sorted(out.counts.items())) or "nothing new"

@@ -75,8 +75,10 @@ def write_scenarios(spec: SweepSpec, store: Store) -> None:
         atomic_write_text(path, head + tomli_w.dumps(dict(run.data)))
 
 
-def _task(run: Run, spec: SweepSpec, keep: str, worst: int, token: str) -> dict[str, Any]:
-    return {"sweep": token, "run_id": run.run_id, "index": run.index, "scenario": run.scenario,
+def _task(run: Run, spec: SweepSpec, keep: str, worst: int, token: str,
+          isolate: Mapping[str, bool], fmu_timeout: float) -> dict[str, Any]:
+    return {"sweep": token, "isolate": dict(isolate), "fmu_timeout": fmu_timeout,
+            "run_id": run.run_id, "index": run.index, "scenario": run.scenario,
             "values": dict(run.values), "data": run.data, "base_path": str(run.base_path),
             "timeout": spec.timeout,
             "series": keep, "worst": worst}
@@ -169,8 +171,10 @@ def _client(workers: int | None, scheduler: str | None) -> tuple[Any, Any]:
 def run_sweep(spec: SweepSpec, out: str | Path, fmu_paths: Mapping[str, Path],
               fmu_hashes: Mapping[str, str], workers: int | None = None,
               scheduler: str | None = None, keep_series: str = "worst", worst: int = 3,
-              progress: bool = True) -> Outcome:
-    """Run every run of ``spec`` not yet in the store at ``out`` (see the module docstring)."""
+              progress: bool = True, isolate: Mapping[str, bool] | None = None,
+              fmu_timeout: float = 10.0) -> Outcome:
+    """Run every run of ``spec`` not yet in the store at ``out`` (see the module docstring).
+    ``isolate``: model -> run that FMU out of process on the worker (default: none)."""
     store = Store(out)
     manifest = {**spec.manifest(), "fmus": dict(sorted(fmu_hashes.items()))}
     store.check(manifest)
@@ -224,7 +228,8 @@ def run_sweep(spec: SweepSpec, out: str | Path, fmu_paths: Mapping[str, Path],
         fmus = {m: fmu_hashes[m] for m in fmu_paths}
         token = f"{spec.name}-{os.getpid()}-{time.time_ns()}"
         feeder = _Feeder(client, list(todo.values()),
-                         lambda r: _task(r, spec, keep_series, worst, token), fmus,
+                         lambda r: _task(r, spec, keep_series, worst, token,
+                                         isolate or {}, fmu_timeout), fmus,
                          retry=cluster is not None)
         futures = feeder.futures
         if progress:

@@ -37,6 +37,9 @@ STATUSES = ("passed", "failed", "aborted", "crashed")
 #: extra wall time a stuck run gets past its timeout before the watchdog kills the process
 WATCHDOG_GRACE = 30.0
 
+#: how harness.fmi.isolated words the death of an FMU's own process (crash, watchdog, gone)
+ISOLATED_FAILURE = ("worker process was killed by signal", "worker process exited with status",
+                    "(watchdog; the worker was killed)", "the worker process is gone")
 _local = threading.local()
 _catalogue: Any = None
 
@@ -153,7 +156,7 @@ def run_one(task: Mapping[str, Any], fmus: Mapping[str, str]) -> dict[str, Any]:
     time series or None)."""
     global _catalogue
     from harness.scenario.loader import scenario_from_data
-    from harness.scenario.runner import judge, simulate_scenario
+    from harness.scenario.runner import Placement, judge, simulate_scenario
 
     t_start = time.perf_counter()
     cpu_start = time.thread_time()
@@ -177,13 +180,19 @@ def run_one(task: Mapping[str, Any], fmus: Mapping[str, str]) -> dict[str, Any]:
                 raise RunTimeout(f"run exceeded the sweep's timeout of {timeout:g} s of wall "
                                  f"time at t = {t:.3f} s of {t_end:.3f} s")
 
-        series, _built, error, _wall = simulate_scenario(sc, paths, check_time, pool=_pool())
+        placement = Placement(timeout=float(task.get("fmu_timeout", 10.0)),
+                              models=dict(task.get("isolate") or {}))
+        series, _built, error, _wall = simulate_scenario(sc, paths, check_time,
+                                                         placement=placement, pool=_pool())
         metrics, verdicts, passed = judge(sc, series)
         row["metrics"] = {k: float(v) for k, v in metrics.items()}
         row["verdicts"] = {v.id: bool(v.passed) for v in verdicts}
         row["margins"] = margins(verdicts)
         row["error"] = error
-        row["status"] = "aborted" if error else ("passed" if passed else "failed")
+        # an out-of-process FMU that crashed or hung (its worker process died; this one lives)
+        crashed = error is not None and any(w in error for w in ISOLATED_FAILURE)
+        row["status"] = ("crashed" if crashed else "aborted" if error
+                         else "passed" if passed else "failed")
         row["sim_time"] = float(series["time"][-1]) if len(series.get("time", ())) else 0.0
     except UserError as e:  # e.g. an FMU refused a parameter value of this sample
         row.update(status="aborted", error=str(e), metrics={}, verdicts={}, margins={},
