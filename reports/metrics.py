@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -291,3 +292,118 @@ def _hands_off(s: Series, t: np.ndarray, t_release: float) -> dict[str, float]:
 def json_safe(metrics: Mapping[str, float]) -> dict[str, float | None]:
     """Non-finite values as ``None`` (JSON has no NaN/inf)."""
     return {k: (float(v) if math.isfinite(v) else None) for k, v in metrics.items()}
+
+
+# --- traceability: which signals, window and instant each metric used ---------------------------
+
+#: signals each metric reads (besides ``time``); the event flags are the driver's
+METRIC_SIGNALS: dict[str, tuple[str, ...]] = {
+    "t_assist_abs_max": ("T_assist",), "t_driver_abs_max": ("T_driver",),
+    "ay_abs_max": ("ay",), "e_y_abs_max": ("e_y",), "e_y_abs_final": ("e_y",),
+    "left_lane_offset_final": ("e_y",), "e_y_abs_max_settled": ("e_y",),
+    "recovery_time_0p3": ("e_y", "released"), "min_clearance_left": ("clearance_left",),
+    "min_clearance_min": ("clearance_min",), "losa_min": ("LoSA",), "losa_final": ("LoSA",),
+    "losa_initial": ("LoSA", "intention"), "losa_max_rise": ("LoSA", "intention"),
+    "losa_rise_after_manual": ("LoSA", "intention"), "losa_mid_duration": ("LoSA",),
+    "losa_step_duration": ("LoSA",), "losa_transition_duration": ("LoSA",),
+    "loha_max": ("LoHA",), "loha_rise_time": ("LoHA", "intention"),
+    "mpc_failed_steps": ("mpc_status",), "t_intention": ("intention",),
+    "t_release": ("released",), "t_return": ("intention", "released"),
+}
+
+
+@dataclass(frozen=True)
+class MetricTrace:
+    """Where a metric's value comes from: the signals it read, the time window it judged
+    (start, end in s) and the instant of its extreme (or of the event it measures; None for
+    durations and counts, which have no single instant)."""
+
+    signals: tuple[str, ...]
+    window: tuple[float, float]
+    t_extreme: float | None
+
+    def to_dict(self) -> dict[str, object]:
+        return {"signals": list(self.signals), "window": list(self.window),
+                "t_extreme": self.t_extreme}
+
+
+def _arg(t: np.ndarray, x: np.ndarray, m: np.ndarray, how: str) -> float | None:
+    if not m.any():
+        return None
+    idx = np.nonzero(m)[0]
+    v = x[idx]
+    k = {"absmax": np.argmax(np.abs(v)), "max": np.argmax(v), "min": np.argmin(v)}[how]
+    return float(t[idx[k]])
+
+
+def metric_traces(s: Series, window: str = "all", settle_time: float = 0.0
+                  ) -> dict[str, MetricTrace]:
+    """For every metric :func:`compute_metrics` gives on ``s`` (same ``window`` and
+    ``settle_time``): its signals, judged window and instant of the extreme. It does not
+    compute values; a test checks the instants against the values."""
+    t = np.asarray(s["time"], dtype=float)
+    ev = event_times(s)
+    t_end = float(t[-1])
+    if window == "return":
+        t0 = ev["t_return"]
+        m = np.zeros_like(t, dtype=bool) if math.isnan(t0) else t >= t0
+    else:
+        t0, m = float(t[0]), np.ones_like(t, dtype=bool)
+    win = (t0, t_end)
+    out: dict[str, MetricTrace] = {}
+
+    def put(name: str, w: tuple[float, float], te: float | None) -> None:
+        if all(c in s for c in METRIC_SIGNALS[name] if c not in ("intention", "released")):
+            out[name] = MetricTrace(METRIC_SIGNALS[name], w, te)
+
+    for name, col in (("t_assist_abs_max", "T_assist"), ("t_driver_abs_max", "T_driver"),
+                      ("ay_abs_max", "ay"), ("e_y_abs_max", "e_y")):
+        if col in s:
+            put(name, win, _arg(t, s[col], m, "absmax"))
+    if "e_y" in s:
+        put("e_y_abs_final", win, t_end)
+        put("left_lane_offset_final", win, t_end)
+        ms = m & (t >= settle_time)
+        put("e_y_abs_max_settled", (max(t0, settle_time), t_end), _arg(t, s["e_y"], ms,
+                                                                          "absmax"))
+        tr = ev["t_release"]
+        if not math.isnan(tr):
+            bad = np.nonzero((t >= tr) & (np.abs(s["e_y"]) >= 0.3))[0]
+            back = (tr if len(bad) == 0 else float(t[bad[-1] + 1])
+                    if bad[-1] < len(t) - 1 else None)
+            put("recovery_time_0p3", (tr, t_end), back)
+    for name in ("clearance_left", "clearance_min"):
+        if name in s:
+            put(f"min_{name}", win, _arg(t, s[name], m, "min"))
+    if "LoSA" in s and m.any():
+        losa = s["LoSA"]
+        put("losa_min", win, _arg(t, losa, m, "min"))
+        put("losa_final", win, t_end)
+        t_start = ev["t_intention"] if window == "all" else t0
+        i = 0 if math.isnan(t_start) else max(int(np.searchsorted(t, t_start)) - 1, 0)
+        put("losa_initial", win, float(t[np.nonzero(m)[0][0]] if math.isnan(t_start)
+                                       else t[i]))
+        if window == "all" and not math.isnan(ev["t_intention"]):
+            sel = m & (t >= ev["t_intention"])
+            low = np.nonzero(sel & (losa <= 0.05))[0]
+            down_end = float(t[low[0]]) if len(low) else t_end
+            put("losa_max_rise", (ev["t_intention"], down_end), None)
+            if len(low):
+                put("losa_rise_after_manual", (down_end, t_end), None)
+        else:
+            put("losa_max_rise", win, None)
+        for name in ("losa_mid_duration", "losa_step_duration", "losa_transition_duration"):
+            put(name, win, None)
+    if "LoHA" in s and m.any():
+        put("loha_max", win, _arg(t, s["LoHA"], m, "max"))
+        ti = ev["t_intention"]
+        if not math.isnan(ti):
+            hit = np.nonzero((t >= ti) & (s["LoHA"] >= 0.7))[0]
+            put("loha_rise_time", (ti, t_end), float(t[hit[0]]) if len(hit) else None)
+    if "mpc_status" in s and m.any():
+        failed = np.nonzero(m & (s["mpc_status"] != MPC_OK))[0]
+        put("mpc_failed_steps", win, float(t[failed[0]]) if len(failed) else None)
+    for name in ("t_intention", "t_release", "t_return"):
+        if not math.isnan(ev[name]):
+            put(name, (float(t[0]), t_end), ev[name])
+    return out

@@ -1,7 +1,11 @@
 """Reading and writing the results time series (``timeseries.csv``, baselines).
 
 A time series is a CSV with a header row of canonical signal names, ``time`` first, one row per
-recorded instant. Reading it checks what a truncated or hand-edited file gets wrong (ragged rows,
+recorded instant (format: docs/results-format.md). Values are written losslessly by default: the
+shortest text that reads back to the same float64 (Python's ``repr``), so a run can be replayed
+or re-judged exactly from its file. Units go into a sidecar ``<name>.units.json`` next to the
+CSV (``{"time": "s", "x": "m", ...}``), so the CSV stays one header row + numbers for every
+CSV reader. Reading checks what a truncated or hand-edited file gets wrong (ragged rows,
 non-numbers, time not increasing) and names the file and line.
 """
 
@@ -9,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -68,9 +73,42 @@ def read_timeseries(path: str | Path) -> Series:
     return {name: data[:, i].copy() for i, name in enumerate(header)}
 
 
+def units_path(path: str | Path) -> Path:
+    """The units sidecar of a time-series CSV: ``timeseries.csv`` -> ``timeseries.units.json``."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.units.json")
+
+
+def read_units(path: str | Path) -> dict[str, str]:
+    """Units of the columns of the CSV ``path`` from its sidecar ({} when there is none)."""
+    side = units_path(path)
+    if not side.is_file():
+        return {}
+    try:
+        data = json.loads(side.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise TimeSeriesError(f"{side}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict) or not all(isinstance(v, str) for v in data.values()):
+        raise TimeSeriesError(f"{side}: expected an object of column name: unit text")
+    return data
+
+
+def units_json(columns: Sequence[str], units: Mapping[str, str]) -> str:
+    """The sidecar's text: every column in order, "" where ``units`` has none."""
+    doc = {c: str(units.get(c, "")) for c in columns}
+    return json.dumps(doc, indent=1, ensure_ascii=False) + "\n"
+
+
+def _shortest(v: float) -> str:
+    return float.__repr__(v)  # shortest round-trip text (inf, nan, -0.0 included)
+
+
 def write_timeseries(path: str | Path, series: Mapping[str, np.ndarray],
-                     columns: Sequence[str] | None = None, digits: int = 7) -> Path:
-    """Write ``series`` (``time`` first) with ``digits`` significant digits."""
+                     columns: Sequence[str] | None = None, digits: int | None = None,
+                     units: Mapping[str, str] | None = None) -> Path:
+    """Write ``series`` (``time`` first); ``digits`` None = lossless (shortest round-trip
+    text), else that many significant digits (the 20 Hz regression baselines use 7). With
+    ``units`` ({column: unit}) also the units sidecar (:func:`units_path`)."""
     path = Path(path)
     columns = list(columns) if columns is not None else list(series)
     if columns[0] != "time":
@@ -80,8 +118,14 @@ def write_timeseries(path: str | Path, series: Mapping[str, np.ndarray],
     with path.open("w", newline="", encoding="utf-8") as f:
         w = csv.writer(f, lineterminator="\n")
         w.writerow(columns)
-        for row in data:
-            w.writerow([f"{v:.{digits}g}" for v in row])
+        if digits is None:
+            for row in data.tolist():
+                w.writerow(map(_shortest, row))
+        else:
+            for row in data:
+                w.writerow([f"{v:.{digits}g}" for v in row])
+    if units is not None:
+        units_path(path).write_text(units_json(columns, units), encoding="utf-8")
     return path
 
 

@@ -9,8 +9,11 @@ The loop (one system per scenario, every connection explicit below)::
     traffic ──<id>_s/x/y/psi/v──► risk ──ttc_left──► SharedController;  risk ──gap_lead──► speed
 
 Per scenario it writes ``DIR/<stem>/timeseries.csv`` (every output of every unit, canonical
-names), ``metrics.json`` (metrics, verdicts, passed; for a scenario with a manual baseline run
-in the same invocation, the baseline's metrics under ``"baseline"``), ``run.json`` (provenance)
+names, lossless) with its units sidecar ``timeseries.units.json``, the same signals as
+``timeseries.mf4`` (ASAM MDF 4, units, comments, FMU hashes in the header; format in
+docs/results-format.md), ``metrics.json`` (metrics, verdicts, passed; for a scenario with a
+manual baseline run in the same invocation, the baseline's metrics under ``"baseline"``),
+``run.json`` (provenance, and how the metrics were judged: window, settle time, lane width)
 and ``figure4.png``. The command is :mod:`harness.commands.run`.
 """
 
@@ -322,7 +325,7 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     for model, unit in (("Vehicle", vehicle), ("Steering", steering),
                         ("SharedController", controller)):
         p = Path(fmu_paths[model])
-        fmus_info[model] = {"path": str(p), "sha256": _sha256(p), "guid": unit.guid,
+        fmus_info[model] = {"path": repo_relative(p), "sha256": _sha256(p), "guid": unit.guid,
                             "isolated": isolated[model]}
     if plan.pose_own:
         fmus_info["Vehicle"]["initial"] = {"pose": "own (rigid transform onto the scenario's)",
@@ -448,21 +451,57 @@ def _versions() -> dict[str, str | None]:
     return out
 
 
+def signal_units(system: System) -> dict[str, str]:
+    """Unit of every output column as the recorder names it (plain name for the first unit
+    that outputs it, ``unit.name`` for the others; ``time`` in s)."""
+    out = {"time": "s"}
+    for uname, unit in system.units.items():
+        for p in unit.outputs:
+            out.setdefault(p.name, p.unit)
+            out[f"{uname}.{p.name}"] = p.unit
+    return out
+
+
+def signal_comments(system: System) -> dict[str, str]:
+    """``unit.name`` (and the plain name, first unit wins) -> which unit output it."""
+    out: dict[str, str] = {"time": "communication point of the master"}
+    for uname, unit in system.units.items():
+        for p in unit.outputs:
+            text = f"output of unit {uname!r}" + (f": {p.description}" if p.description else "")
+            out.setdefault(p.name, text)
+            out[f"{uname}.{p.name}"] = text
+    return out
+
+
+def repo_relative(path: str | Path) -> str:
+    """``path`` relative to the repository when inside it (results carry no machine's
+    absolute paths), else as given."""
+    p = Path(path).resolve()
+    try:
+        return p.relative_to(REPO).as_posix()
+    except ValueError:
+        return str(path)
+
+
 def write_results(sc: Scenario, out: Path, series: Mapping[str, Any], built: Built,
                   metrics: Mapping[str, float], verdicts: Sequence[Any], passed: bool,
-                  error: str | None, wall: float, figure: bool = True) -> None:
-    from reports.timeseries import write_timeseries
+                  error: str | None, wall: float, figure: bool = True,
+                  mf4: bool = True) -> None:
+    from reports.timeseries import units_json, units_path, write_timeseries
 
     out.mkdir(parents=True, exist_ok=True)
     # every file goes to a temporary name first and is renamed: a reader never sees half a file
+    units = signal_units(built.system)
     if len(series.get("time", ())) >= 1:
+        # lossless (shortest round-trip text) + the units sidecar: docs/results-format.md
         with atomic_path(out / "timeseries.csv") as tmp:
-            write_timeseries(tmp, series, digits=10)
+            write_timeseries(tmp, series)
+        atomic_write_text(units_path(out / "timeseries.csv"), units_json(list(series), units))
     doc = {"scenario": sc.stem, "name": sc.name, "metrics": json_safe(metrics),
            "verdicts": [v.to_dict() for v in verdicts], "passed": passed, "error": error}
     atomic_write_text(out / "metrics.json", json.dumps(doc, indent=2) + "\n")
     run = {
-        "scenario": {"path": str(sc.path.resolve()), "sha256": _sha256(sc.path),
+        "scenario": {"path": repo_relative(sc.path), "sha256": _sha256(sc.path),
                      "name": sc.name, "duration": sc.duration, "base_step": sc.base_step,
                      "rates": dict(sc.rates), "record_step": sc.record_step},
         "fmus": built.fmus,
@@ -475,12 +514,20 @@ def write_results(sc: Scenario, out: Path, series: Mapping[str, Any], built: Bui
         "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "git": _git(),
         "wall_time_s": wall,
+        "judging": {"metrics_window": sc.metrics_window, "settle_time": sc.settle_time,
+                    "lane_width": sc.lane_width},
         "completed": error is None,
         "error": error,
         "interrupted": None if built.interrupted is None else _signal_name(built.interrupted),
         "warnings": [*sc.warnings, *built.warnings],
     }
     atomic_write_text(out / "run.json", json.dumps(run, indent=2) + "\n")
+    if mf4 and len(series.get("time", ())) >= 1:
+        from reports.mdf import write_mf4
+
+        with atomic_path(out / "timeseries.mf4") as tmp:
+            write_mf4(tmp, series, units, signal_comments(built.system),
+                      title=f"scmil {sc.stem}: {sc.name}", fmus=built.fmus, date=run["date"])
     if figure and len(series.get("time", ())) >= 2:
         try:
             from reports.figures import plot_figure4
