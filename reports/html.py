@@ -98,7 +98,7 @@ def flatten(data: Any, prefix: str = "") -> list[tuple[str, str]]:
     return [(prefix, "" if data is None else str(data))]
 
 
-_ENV = jinja2.Environment(
+ENV = jinja2.Environment(
     loader=jinja2.FileSystemLoader(Path(__file__).with_name("templates")),
     autoescape=jinja2.select_autoescape(["html", "j2"], default=True),
     undefined=jinja2.StrictUndefined,
@@ -114,7 +114,7 @@ def render_html(title: str, sections: list[Section], subtitle: str = "",
     (("scenario", "requirement") in the V&V report); ``prelude`` is an HTML fragment shown
     after the index (the V&V report's reproduction-of-the-paper table)."""
     counts = {s: sum(sec.counts[s] for sec in sections) for s in STATUSES}
-    return _ENV.get_template("report.html.j2").render(
+    return ENV.get_template("report.html.j2").render(
         title=title,
         subtitle=subtitle,
         generated=generated or datetime.now(UTC).strftime("%Y-%m-%d %H:%M:%S UTC"),
