@@ -6,8 +6,8 @@ FMUs that record fewer signals. Each is written as PNG (150 dpi, embedded in the
 SVG (vector, next to it). Colours are the Okabe-Ito palette (distinguishable with the common
 colour-vision deficiencies); line styles differ too, so the curves can be told apart in grey.
 
-Requirement limits and the instant of each metric's extreme are drawn when given as
-:class:`Mark` s (the report builds them from the verdicts and :func:`reports.metrics.metric_traces`).
+Requirement limits and the instant of each metric's extreme are drawn when given as marks
+(:class:`Mark`; the report builds them from the verdicts and ``metrics.metric_traces``).
 """
 
 from __future__ import annotations

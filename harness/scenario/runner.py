@@ -503,8 +503,9 @@ def write_results(sc: Scenario, out: Path, series: Mapping[str, Any], built: Bui
     run = {
         "scenario": {"path": repo_relative(sc.path), "sha256": _sha256(sc.path),
                      "name": sc.name, "description": sc.description,
-                     "baseline_for": sc.baseline_for, "duration": sc.duration, "base_step": sc.base_step,
-                     "rates": dict(sc.rates), "record_step": sc.record_step},
+                     "baseline_for": sc.baseline_for, "duration": sc.duration,
+                     "base_step": sc.base_step, "rates": dict(sc.rates),
+                     "record_step": sc.record_step},
         "fmus": built.fmus,
         "link": built.link or "direct (controller and steering wheel connected in the harness)",
         "parameters": built.parameters,

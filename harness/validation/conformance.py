@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from pathlib import Path
 
+from harness.scenario.runner import repo_relative
 from harness.validation.common import check_row, error_row
 from reports.html import Section
 
@@ -23,12 +24,12 @@ def check_fmu_validation(paths: Mapping[str, Path]) -> Section:
             continue
         row = check_row(f"FMU-{name}", f"{name}.fmu passes fmpy.validation.validate_fmu "
                    "(modelDescription schema, variables, structure)", float(len(problems)),
-                   0.0, evidence=str(path))
+                   0.0, evidence=repo_relative(path))
         if problems:
             row.reason = "; ".join(problems[:5])
         rows.append(row)
         md = read_model_description(str(path))
-        trace.append((name, [("path", str(path)), ("SHA-256", sha256_checksum(str(path))),
+        trace.append((name, [("path", repo_relative(path)), ("SHA-256", sha256_checksum(str(path))),
                              ("GUID", md.guid), ("FMI version", md.fmiVersion),
                              ("generation tool", md.generationTool or ""),
                              ("variables", str(len(md.modelVariables)))]))

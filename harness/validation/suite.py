@@ -27,6 +27,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from harness.validation import independent_fuzzy, independent_mpc, provenance
 from harness.validation.common import REPO, NotAvailable, fmu_paths, na_row
 from harness.validation.conformance import check_fmu_validation
 from harness.validation.controller import check_controller
@@ -68,6 +69,9 @@ def run_checks(scenario: Path | None = DETERMINISM_SCENARIO, duration: float | N
             ("determinism", lambda: check_determinism(paths, scenario, duration)),
             ("convergence", lambda: check_convergence(paths, workdir, scenario, duration)),
             ("LoHA loop margins", check_loha_margins),
+            ("arbitration vs simpful", lambda: independent_fuzzy.check_arbitration(paths)),
+            ("MPC QP vs OSQP", lambda: independent_mpc.check_mpc(paths)),
+            ("provenance", lambda: provenance.check_provenance(paths)),
         ]
         for title, fn in steps:
             t0 = time.perf_counter()

@@ -1,0 +1,132 @@
+"""The controller's arbitration (in the generated C of the SharedController FMU) against an
+independent fuzzy implementation: simpful's zero-order Sugeno inference, built from the data
+file controller/arbitration.toml read with tomllib here (not through controller.fuzzy).
+
+Step by step on the validation trajectory, from the FMU's own inputs and its filtered
+``de_y_dt`` output: LoHA directly, LoSA through the rate limit written out again here
+(LoSA_k+1 = LoSA_k + clip(target − LoSA_k, −down·h, up·h)) from the FMU's previous LoSA.
+The preprocessing of arbitration.toml ([derived]: |e_y|, the speed away from the reference
+de_y/dt · e_y / sqrt(e_y² + e0²), |T_driver|) is re-implemented with numpy.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+import math
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from reports.html import Section
+
+ARBITRATION = Path(__file__).resolve().parents[2] / "controller" / "arbitration.toml"
+#: max |FMU − simpful| allowed: both evaluate the same piecewise-linear memberships, min and a
+#: weighted average in float64; rounding differs by ~1e-16, the rate limit adds none. 1e-9 of
+#: the [0, 1] range leaves room for a different operation order, while a wrong membership
+#: break point, rule cell or rate shows as >= 1e-3.
+FUZZY_ABS_TOL = 1e-9
+INPUTS = ("e_y", "de_y", "T_driver", "ttc_left")
+
+
+def _set(sf, shape: str, p: list[float], name: str):
+    if shape == "left":  # simpful trapezoid with a == b == c: 1 up to c, a left shoulder
+        return sf.TrapezoidFuzzySet(p[0], p[0], p[0], p[1], term=name)
+    if shape == "right":
+        return sf.TrapezoidFuzzySet(p[0], p[1], p[1], p[1], term=name)
+    if shape == "triangle":
+        return sf.TriangleFuzzySet(*p, term=name)
+    return sf.TrapezoidFuzzySet(*p, term=name)
+
+
+def simpful_systems(data: Mapping) -> dict:
+    """One simpful FuzzySystem per output, the rules from the file's two tables."""
+    import simpful as sf
+
+    logging.getLogger("simpful").setLevel(logging.ERROR)
+    cols = data["tables"]["columns"]
+    systems = {}
+    for out in ("LoHA", "LoSA"):
+        fs = sf.FuzzySystem(show_banner=False, verbose=False)  # AND = min
+        for name in INPUTS:
+            terms = data["inputs"][name]["terms"]
+            fs.add_linguistic_variable(name, sf.LinguisticVariable(
+                [_set(sf, t["shape"], t["points"], tn) for tn, t in terms.items()],
+                concept=name))
+        for term, value in data["outputs"][out]["terms"].items():
+            fs.set_crisp_output_value(f"{out}_{term}", float(value))
+        rules = []
+        for risk in data["inputs"]["ttc_left"]["terms"]:
+            for row in ("zero", "nonzero"):
+                for (ey, dey), cell in zip(cols, data["tables"][risk][out][row], strict=True):
+                    rules.append(f"IF (e_y IS {ey}) AND (de_y IS {dey}) AND (T_driver IS {row}) "
+                                 f"AND (ttc_left IS {risk}) THEN ({out} IS {out}_{cell})")
+        fs.add_rules(rules, verbose=False)
+        systems[out] = fs
+    return systems
+
+
+def check_arbitration(paths: Mapping[str, Path],
+                                  arbitration: Path = ARBITRATION) -> Section:
+    """``arbitration``: the data file simpful is built from (a test passes a changed copy)."""
+    from harness.validation.common import NotAvailable
+    from harness.validation.common import check_row as _row
+    from harness.validation.common import error_row as _error
+    from harness.validation.common import na_row as _na
+
+    title = "Arbitration vs an independent fuzzy implementation (simpful)"
+    ids = ("IND-FUZZY-LOHA", "IND-FUZZY-LOSA")
+    texts = ("LoHA of the FMU vs simpful Sugeno inference on the FMU's inputs: max |Δ|",
+             "LoSA of the FMU vs simpful target + rate limit from the FMU's previous LoSA: "
+             "max |Δ|")
+    try:
+        if "SharedController" not in paths:
+            raise NotAvailable("SharedController.fmu not built")
+        try:
+            import simpful  # noqa: F401
+        except ImportError:
+            raise NotAvailable("simpful is not installed (pip install simpful)") from None
+        from harness.validation.controller_trace import record_controller
+
+        data = tomllib.loads(Path(arbitration).read_text(encoding="utf-8"))
+        e0 = float(data["derived"]["e0"])
+        with contextlib.redirect_stdout(io.StringIO()):  # simpful prints its model type
+            systems = simpful_systems(data)
+        tr = record_controller(paths["SharedController"])
+        n = len(tr.t) - 1
+        loha = np.empty(n)
+        losa = np.empty(n)
+        down, up = tr.params["losa_rate_down"] * tr.h, tr.params["losa_rate_up"] * tr.h
+        for k in range(n):
+            e_y, dey = tr.u["e_y"][k], tr.y["de_y_dt"][k + 1]
+            crisp = {"e_y": abs(e_y), "de_y": dey * e_y / math.sqrt(e_y * e_y + e0 * e0),
+                     "T_driver": abs(tr.u["T_driver"][k]),
+                     "ttc_left": min(tr.u["ttc_left"][k], 1e6)}
+            res = {}
+            for out, fs in systems.items():
+                for name, x in crisp.items():
+                    fs.set_variable(name, x, verbose=False)
+                with contextlib.redirect_stdout(io.StringIO()):
+                    res[out] = fs.Sugeno_inference([out])[out]
+            loha[k] = res["LoHA"]
+            prev = tr.y["LoSA"][k]
+            losa[k] = prev + min(up, max(-down, res["LoSA"] - prev))
+        rows = []
+        for rid, text, mine, col in ((ids[0], texts[0], loha, "LoHA"),
+                                     (ids[1], texts[1], losa, "LoSA")):
+            dev = float(np.max(np.abs(tr.y[col][1:] - mine)))
+            fmu = tr.y[col][1:]
+            rows.append(_row(rid, text, dev, FUZZY_ABS_TOL, evidence=(
+                f"{n} steps of {tr.h:g} s; FMU {col} visited {fmu.min():.2f}..{fmu.max():.2f}")))
+    except NotAvailable as exc:
+        rows = [_na(i, t, str(exc)) for i, t in zip(ids, texts, strict=True)]
+    except Exception as exc:
+        rows = [_error(i, t, exc) for i, t in zip(ids, texts, strict=True)]
+    return Section(anchor="independent-fuzzy", title=title, rows=rows, description=(
+        "Independent of controller.fuzzy and of the CasADi graphs the FMU is generated from: "
+        "simpful evaluates the memberships and rules of controller/arbitration.toml (zero-order "
+        "Sugeno, AND = min, weighted average), on the inputs the FMU received and its filtered "
+        "de_y/dt; the LoSA rate limit is re-implemented. Measured: max |FMU − simpful|."))
