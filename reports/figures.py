@@ -308,3 +308,61 @@ def plot_birds_eye(src: str | Path | Mapping[str, np.ndarray], png_path: str | P
     _draw_birds_eye(fig, ax, s, lane_width, controller_on)
     ax.set_title(title or "bird's-eye view (axes not to scale)", fontsize=10)
     return _save(fig, Path(png_path), svg)
+
+
+# --- validation plots (scmil validate) -------------------------------------------------------
+
+#: units of the signals the validation overlays (y axes say them)
+SIGNAL_UNITS = {"x": "m", "y": "m", "psi": "rad", "vx": "m/s", "vy": "m/s", "r": "rad/s",
+                "ay": "m/s²", "Fyf": "N", "theta": "rad", "omega": "rad/s", "delta": "rad",
+                "T_assist": "N·m", "T_mpc": "N·m", "T_loha": "N·m", "LoHA": "-", "LoSA": "-",
+                "e_y": "m"}
+
+
+def plot_overlay(path: str | Path, title: str, t: np.ndarray, fmu: Mapping[str, np.ndarray],
+                 ref: Mapping[str, np.ndarray], signals: Sequence[str], svg: bool = False
+                 ) -> Path:
+    """An FMU's signals over their reference: reference thick, light and solid, FMU thin,
+    dark and dashed (distinguishable in colour and in grey), one panel per signal with its
+    unit; the title is wrapped so it is never cut off."""
+    import textwrap
+
+    fig, axes = plt.subplots(len(signals), 1, sharex=True, figsize=(7, 1.5 * len(signals) + 0.9),
+                             constrained_layout=True)
+    axes = np.atleast_1d(axes)
+    for ax, s in zip(axes, signals, strict=True):
+        ax.plot(t, ref[s], color=C["sky"], lw=3.2, label="reference")
+        ax.plot(t, fmu[s], color=C["vermillion"], lw=1.1, ls=(0, (4, 2)), label="FMU")
+        ax.set_ylabel(f"{s} [{SIGNAL_UNITS.get(s, '-')}]")
+        ax.grid(True, alpha=0.3)
+    _legend(axes[0])
+    fig.suptitle(textwrap.fill(title, 70), fontsize=9)
+    axes[-1].set_xlabel("time [s]")
+    return _save(fig, Path(path), svg)
+
+
+def plot_convergence(path: str | Path, curves: Sequence[tuple[str, Sequence[float],
+                                                               Sequence[float]]],
+                     svg: bool = False) -> Path:
+    """Error against the communication step (log-log) with an order-1 reference line per
+    curve; ticks at the steps themselves in ms (no overlapping minor labels)."""
+    from matplotlib.ticker import FixedLocator, NullFormatter, NullLocator
+
+    fig, ax = plt.subplots(figsize=(6.5, 3.8), constrained_layout=True)
+    styles = [(C["blue"], "o"), (C["vermillion"], "s"), (C["green"], "^")]
+    ticks: set[float] = set()
+    for i, (label, steps, errors) in enumerate(curves):
+        h = np.asarray(steps) * 1e3
+        colour, marker = styles[i % len(styles)]
+        ax.loglog(h, errors, marker=marker, color=colour, label=label)
+        ax.loglog(h, errors[-1] * h / h[-1], "--", color="0.5", lw=1)
+        ticks.update(float(x) for x in h)
+    ax.xaxis.set_major_locator(FixedLocator(sorted(ticks)))
+    ax.xaxis.set_major_formatter(plt.FuncFormatter(lambda x, _: f"{x:g}"))
+    ax.xaxis.set_minor_locator(NullLocator())
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.set_xlabel("communication step of the plant [ms]  (dashed grey: order 1)")
+    ax.set_ylabel("max error [m]")
+    ax.grid(True, which="major", alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    return _save(fig, Path(path), svg)

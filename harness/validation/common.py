@@ -150,25 +150,10 @@ def rel_error(fmu: Mapping[str, np.ndarray], ref: Mapping[str, np.ndarray],
 
 
 def overlay_plot(path: Path, title: str, t: np.ndarray, fmu: Mapping[str, np.ndarray],
-             ref: Mapping[str, np.ndarray], signals: Sequence[str]) -> Path:
-    import matplotlib
+                 ref: Mapping[str, np.ndarray], signals: Sequence[str]) -> Path:
+    from reports.figures import plot_overlay  # units on the axes, FMU dashed over the reference
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(len(signals), 1, sharex=True, figsize=(7, 1.5 * len(signals) + 0.6),
-                             constrained_layout=True)
-    for ax, s in zip(np.atleast_1d(axes), signals, strict=True):
-        ax.plot(t, ref[s], color="0.6", lw=3, label="reference")
-        ax.plot(t, fmu[s], color="tab:blue", lw=1, label="FMU")
-        ax.set_ylabel(s)
-        ax.grid(True, alpha=0.3)
-    np.atleast_1d(axes)[0].legend(fontsize=8, loc="best")
-    np.atleast_1d(axes)[0].set_title(title, fontsize=10)
-    np.atleast_1d(axes)[-1].set_xlabel("time [s]")
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
-    return path
+    return plot_overlay(path, title, t, fmu, ref, signals)
 
 
 #: columns that measure computing time (the controller's solve_time, solve_cpu_time,

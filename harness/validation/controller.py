@@ -106,7 +106,7 @@ def check_controller(paths: Mapping[str, Path], workdir: Path, t_end: float = 9.
                if "T_assist" in want else ""}
     plot_sig = [c for c in ("T_assist", "T_mpc", "LoHA", "LoSA") if c in compare]
     img = Image.from_png(overlay_plot(workdir / "ctrl.png", "controller: FMU vs reference", t,
-                                  got, want, plot_sig), "FMU (blue) over the reference (grey)")
+                                  got, want, plot_sig), "FMU (dashed) over the reference")
     return Section(anchor="controller", title="Controller FMU vs Python reference", rows=rows,
                    images=[img], trace=[("Trajectory visited", list(visited.items()))],
                    description="Open loop: both driven with the same synthetic inputs "

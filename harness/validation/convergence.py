@@ -91,22 +91,9 @@ def check_convergence(paths: Mapping[str, Path], workdir: Path, scenario: Path |
                  error_row("CONV-LOOP-1MS", text_lerr, exc)]
     images = []
     if curves:
-        import matplotlib
+        from reports.figures import plot_convergence
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(6, 3.6), constrained_layout=True)
-        for label, steps, errors in curves:
-            h = np.array(steps) * 1e3
-            ax.loglog(h, errors, "o-", label=label)
-            ax.loglog(h, errors[-1] * h / h[-1], "--", color="0.6", lw=1)
-        ax.set_xlabel("communication step of the plant [ms]  (dashed: order 1)")
-        ax.set_ylabel("error [m]")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
-        fig.savefig(workdir / "conv.png", dpi=80)
-        plt.close(fig)
+        plot_convergence(workdir / "conv.png", curves)
         images.append(Image.from_png(workdir / "conv.png", "Error against the step"))
     return Section(anchor="convergence", title="Communication-step convergence", rows=rows,
                    images=images, trace=[("Errors", trace)] if trace else [],

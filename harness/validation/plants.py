@@ -69,7 +69,7 @@ def check_plants(paths: Mapping[str, Path], workdir: Path) -> Section:
                              evidence=f"max |FMU − ref| / range, worst signal {which}"))
             images.append(Image.from_png(overlay_plot(
                 workdir / f"{rid}.png", text, fmu["time"], fmu, ref, ["y", "r", "ay", "Fyf"]),
-                f"{rid}: FMU (blue) over the reference (grey)"))
+                f"{rid}: FMU (dashed) over the reference"))
         except NotAvailable as exc:
             rows.append(na_row(rid, text, str(exc)))
         except Exception as exc:
@@ -109,7 +109,7 @@ def check_plants(paths: Mapping[str, Path], workdir: Path) -> Section:
                              evidence=f"max |FMU − ref| / range, worst signal {which}"))
             images.append(Image.from_png(overlay_plot(
                 workdir / f"{rid}.png", text.split(" vs ")[0].rstrip(", "), fmu["time"], fmu, ref,
-                ["theta", "omega"]), f"{rid}: FMU (blue) over the reference (grey)"))
+                ["theta", "omega"]), f"{rid}: FMU (dashed) over the reference"))
         except NotAvailable as exc:
             rows.append(na_row(rid, text, str(exc)))
         except Exception as exc:
