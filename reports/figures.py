@@ -178,8 +178,9 @@ def _draw_birds_eye(fig: plt.Figure, ax: plt.Axes, s: Series, lane_width: float,
 def _save(fig: plt.Figure, png_path: Path, svg: bool) -> Path:
     png_path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png_path, dpi=PNG_DPI)
-    if svg:
-        fig.savefig(png_path.with_suffix(".svg"))
+    if svg:  # text as text (searchable, smaller), not as glyph outlines
+        with plt.rc_context({"svg.fonttype": "none"}):
+            fig.savefig(png_path.with_suffix(".svg"))
     plt.close(fig)
     return png_path
 

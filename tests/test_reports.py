@@ -7,6 +7,7 @@ says about real runs is tested in tests/test_reports_closed_loop.py.
 from __future__ import annotations
 
 import base64
+import hashlib
 import io
 import json
 import xml.etree.ElementTree as ET
@@ -14,6 +15,7 @@ from pathlib import Path
 
 import lxml.html
 import matplotlib.image
+import numpy as np
 import pytest
 import xmlschema
 from test_reports_synth import make_results, synth_series
@@ -21,8 +23,8 @@ from test_reports_synth import make_results, synth_series
 from reports import report
 from reports.figures import plot_birds_eye, plot_figure4, traffic_tracks
 from reports.html import PNG_MAGIC
-from reports.junit import SCHEMA, validate_junit
-from reports.requirements import ids_for_scenario, load_catalogue
+from reports.junit import JENKINS_SCHEMA, SCHEMA, validate_junit
+from reports.requirements import DEFAULT_CATALOGUE, ids_for_scenario, load_catalogue
 from reports.timeseries import TimeSeriesError, read_timeseries, resample, write_timeseries
 
 STEMS = ("overtake_high_risk", "overtake_low_risk", "overtake_return")
@@ -48,21 +50,27 @@ def test_prints_where_the_report_is(rendered: tuple[Path, Path, str]) -> None:
     assert "not covered by these results: LK-EY" in printed
 
 
+def _verdict_rows(doc: lxml.html.HtmlElement) -> dict[str, list[str]]:
+    """Cells of every verdict row of the scenario sections, by requirement ID."""
+    rows = {}
+    for tr in doc.xpath("//section[@class='scenario']//table[@class='trace']//tr[td]"):
+        cells = [c.text_content().strip() for c in tr.xpath("./td")]
+        rows[cells[0]] = cells
+    return rows
+
+
 def test_html_has_every_requirement_with_its_verdict(rendered: tuple[Path, Path, str]) -> None:
     root, out, _ = rendered
     doc = lxml.html.fromstring((out / "report.html").read_text(encoding="utf-8"))
     cat = load_catalogue()
     expected_fail = {ids_for_scenario(s, cat)[0] for s in STEMS}  # make_results fails the first
-    seen = {}
-    for tr in doc.xpath("//table[@class='verdicts']//tr[td]"):
-        cells = tr.xpath("./td")
-        rid = cells[0].text_content().strip()
-        seen[rid] = cells[-1].text_content().strip()
+    seen = {rid: cells[-1] for rid, cells in _verdict_rows(doc).items()}
     for stem in STEMS:
         for rid in ids_for_scenario(stem, cat):
             assert seen[rid] == ("FAIL" if rid in expected_fail else "PASS"), rid
-    assert seen["LK-EY"] == "N/A"  # scenario not in these results, still listed
-    # the requirement text and its limit are shown
+    # LK-EY: scenario not in these results, still listed
+    nc = doc.get_element_by_id("not-covered").text_content()
+    assert "LK-EY" in nc and "N/A" in nc
     text = doc.text_content()
     assert cat["S1-TASSIST-PEAK"].text in text and "between 8.5 and 11.5 N·m" in text
     # the reproduction-of-the-paper table: the paper's value, the band, the deviation
@@ -73,52 +81,116 @@ def test_html_has_every_requirement_with_its_verdict(rendered: tuple[Path, Path,
     assert "Reproduction of the paper" in text
 
 
+def test_verdict_rows_trace_to_the_signal(rendered: tuple[Path, Path, str]) -> None:
+    _, out, _ = rendered
+    doc = lxml.html.fromstring((out / "report.html").read_text(encoding="utf-8"))
+    rows = _verdict_rows(doc)
+    s = synth_series()
+    # ID, requirement, signals, window, metric, measured, extreme at, limit, verdict
+    rid, req, sig, win, metric, measured, t_ext, limit, verdict = rows["S2-TDRIVER"]
+    assert (sig, metric, limit) == ("T_driver", "t_driver_abs_max", "≤ 6 N·m")
+    assert win == f"{s['time'][0]:.2f} – {s['time'][-1]:.2f} s"
+    # the instant of the extreme is that of the recorded series (synthetic: peak at 3.5 s)
+    assert t_ext == f"{s['time'][np.argmax(np.abs(s['T_driver']))]:.2f} s" == "3.50 s"
+    assert measured.endswith("N·m")
+    # an event-bounded window: LoHA rise time is judged from the intention on (none: —)
+    assert rows["S1-LOHA-RISE"][3].startswith("—")
+
+
+def test_document_structure(rendered: tuple[Path, Path, str]) -> None:
+    _, out, _ = rendered
+    html = (out / "report.html").read_text(encoding="utf-8")
+    doc = lxml.html.fromstring(html)
+    title = doc.get_element_by_id("title").text_content()
+    for needle in ("document id", "SCMIL-VVR-01234567", "revision", "Tool identification",
+                   "Author", "Reviewer", "Approval", "git commit", "0123456789abcdef"):
+        assert needle in title, needle
+    # the paper's scenarios in catalogue order, with their labels; a table of contents
+    titles = [h.text_content() for h in doc.xpath("//section[@class='scenario']/h2")]
+    assert [t.split(":")[0] for t in titles] == ["S1 high risk", "S2 low risk", "S3 return"]
+    toc = [a.get("href") for a in doc.xpath("//nav[@class='toc']//a")]
+    assert toc[:2] == ["#summary", "#scenarios"] and "#qualification" in toc
+    for anchor in toc:
+        assert doc.get_element_by_id(anchor[1:]) is not None
+    # tool qualification from docs/qualification.toml; the catalogue with its hash
+    q = doc.get_element_by_id("qualification").text_content()
+    for needle in ("UC-1", "TI2", "TD2", "TCL2", "LIM-1", "requirements.toml",
+                   hashlib.sha256(DEFAULT_CATALOGUE.read_bytes()).hexdigest()):
+        assert needle in q, needle
+    assert "results results" not in html and "@page" in html  # print CSS for the PDF
+
+
 def test_verdicts_come_before_plots_and_images_decode(rendered: tuple[Path, Path, str]) -> None:
     _, out, _ = rendered
     doc = lxml.html.fromstring((out / "report.html").read_text(encoding="utf-8"))
-    sections = doc.xpath("//section[.//img]")
+    sections = doc.xpath("//section[@class='scenario']")
     assert len(sections) == len(STEMS)
     for sec in sections:
         order = [el.tag for el in sec.iter() if el.tag in ("table", "img")]
         assert order[0] == "table" and order.index("img") > 0
         imgs = sec.xpath(".//img")
-        assert len(imgs) == 2  # Figure-4 layout + bird's-eye
-        for img in imgs:
-            src = img.get("src")
-            assert src.startswith("data:image/png;base64,")  # embedded, no external file
-            raw = base64.b64decode(src.split(",", 1)[1], validate=True)
-            assert raw.startswith(PNG_MAGIC)
-            pixels = matplotlib.image.imread(io.BytesIO(raw), format="png")
-            assert pixels.shape[0] > 200 and pixels.shape[1] > 400
-            assert pixels.std() > 0.01  # not a blank image
-    assert not doc.xpath("//*[@src and not(starts-with(@src, 'data:'))]")
+        assert len(imgs) == 1  # Figure 4 (its first row is the trajectory); bird's-eye linked
+        src = imgs[0].get("src")
+        assert src.startswith("data:image/png;base64,")  # embedded, no external file
+        raw = base64.b64decode(src.split(",", 1)[1], validate=True)
+        assert raw.startswith(PNG_MAGIC)
+        pixels = matplotlib.image.imread(io.BytesIO(raw), format="png")
+        assert pixels.shape[0] > 1200 and pixels.shape[1] > 1000  # 150 dpi
+        assert pixels.std() > 0.01  # not a blank image
+        links = [a.get("href") for a in sec.xpath(".//a")]
+        stem = sec.get("id")
+        for name in (f"figures/{stem}_figure4.svg", f"figures/{stem}_birds_eye.png",
+                     f"figures/{stem}_birds_eye.svg"):
+            assert name in links and (out / name).is_file(), name  # relative links
+    assert not doc.xpath("//img[@src and not(starts-with(@src, 'data:'))]")
     assert not doc.xpath("//link[@rel='stylesheet']")
 
 
-def test_traceability_block(rendered: tuple[Path, Path, str]) -> None:
+def test_provenance_once_with_differences_per_scenario(rendered: tuple[Path, Path, str]) -> None:
     _, out, _ = rendered
-    text = (out / "report.html").read_text(encoding="utf-8")
-    for needle in ("0123456789abcdef", "cd" * 32, "{1234-vehicle}", "ab" * 32,
-                   "harness/scenario/scenarios/overtake_low_risk.toml", "fmpy", "gcc", "steering.B",
-                   "Linux-x86_64", "git dirty"):
+    doc = lxml.html.fromstring((out / "report.html").read_text(encoding="utf-8"))
+    prov = doc.get_element_by_id("provenance")
+    text = prov.text_content()
+    for needle in ("0123456789abcdef", "cd" * 32, "{1234-vehicle}", "ab" * 32, "fmpy",
+                   "gcc", "steering.B", "Linux-x86_64", "git.dirty"):
         assert needle in text, needle
+    # one block: the FMU hash appears once in it, not once per scenario
+    assert text.count("cd" * 32) == 1
+    diffs = prov.xpath(".//table[@class='trace']//tr[td]")
+    keys = {tr.xpath("./td")[0].text_content() for tr in diffs}
+    assert keys == {"scenario.path"}  # the synthetic runs differ in their scenario file only
+    for stem in STEMS:
+        assert f"harness/scenario/scenarios/{stem}.toml" in text
 
 
 def test_junit_validates_and_has_one_case_per_requirement(
         rendered: tuple[Path, Path, str]) -> None:
     _, out, _ = rendered
     path = out / "junit.xml"
-    validate_junit(path)
+    validate_junit(path)  # the common schema and the Jenkins xunit one
+    xmlschema.XMLSchema(JENKINS_SCHEMA).validate(str(path))
     root = ET.parse(path).getroot()
+    assert root.get("skipped") is None  # Jenkins' schema has no skipped on <testsuites>
     cat = load_catalogue()
     suites = {s.get("name"): s for s in root.iter("testsuite")}
     for stem in STEMS:
-        cases = suites[stem].findall("testcase")
-        assert [c.get("name").split(":")[0] for c in cases] == ids_for_scenario(stem, cat)
+        suite = suites[stem]
+        cases = suite.findall("testcase")
+        assert [c.get("name") for c in cases] == ids_for_scenario(stem, cat)  # stable IDs
         failures = [c for c in cases if c.find("failure") is not None]
-        assert len(failures) == 1 == int(suites[stem].get("failures"))
+        assert len(failures) == 1 == int(suite.get("failures"))
         msg = failures[0].find("failure").get("message")
         assert msg.startswith("measured ") and "required " in msg
+        assert suite.get("timestamp") == "2026-12-13T08:00:00"  # the run's date, not now
+        assert suite.get("time") == "1.250"  # the run's wall time (run.json wall_time_s)
+        assert sum(float(c.get("time")) for c in cases) == pytest.approx(1.25, abs=0.01)
+        props = {p.get("name"): p.get("value") for p in suite.iter("property")}
+        assert props["fmu.Vehicle.sha256"] == "cd" * 32
+        first = cases[0].get("name")
+        assert props[f"{first}.text"] == cat[first].text
+        assert props[f"{first}.limit"] == cat[first].limit_text()
+        passing = next(c for c in cases if c.find("failure") is None)
+        assert "measured" in passing.find("system-out").text
     assert int(root.get("tests")) == len(cat)  # every requirement of the catalogue is a case
     assert suites["not-covered"].find("testcase/skipped") is not None
 
@@ -126,8 +198,18 @@ def test_junit_validates_and_has_one_case_per_requirement(
 def test_junit_schema_rejects_malformed_reports(tmp_path: Path) -> None:
     bad = tmp_path / "bad.xml"
     bad.write_text('<testsuites><testsuite tests="x"><testcase/></testsuite></testsuites>')
-    with pytest.raises(xmlschema.XMLSchemaValidationError):
-        xmlschema.XMLSchema(SCHEMA).validate(str(bad))
+    for schema in (SCHEMA, JENKINS_SCHEMA):
+        with pytest.raises(xmlschema.XMLSchemaValidationError):
+            xmlschema.XMLSchema(schema).validate(str(bad))
+    # what Jenkins' xunit plugin rejects and the common schema lets through
+    ok_suite = '<testsuite name="a" tests="1" failures="0" errors="0"><testcase name="c"/>'
+    for text in (f'<testsuites skipped="0">{ok_suite}</testsuite></testsuites>',
+                 f'<testsuites time="1e-3">{ok_suite}</testsuite></testsuites>'):
+        bad.write_text(text)
+        with pytest.raises(xmlschema.XMLSchemaValidationError):
+            xmlschema.XMLSchema(JENKINS_SCHEMA).validate(str(bad))
+    bad.write_text(f"<testsuites>{ok_suite}</testsuite></testsuites>")
+    xmlschema.XMLSchema(JENKINS_SCHEMA).validate(str(bad))
 
 
 def test_summary_json(rendered: tuple[Path, Path, str]) -> None:
@@ -287,3 +369,4 @@ def test_incomplete_run_is_noted(tmp_path: Path) -> None:
     err = suite.find("testcase/error")
     assert err is not None and "vehicle.vx not finite" in err.get("message")
     assert '<td class="id">RUN</td>' in html and "The simulation ran to its end" in html
+    assert suite.find("testcase[error]").get("name") == "RUN"

@@ -67,5 +67,6 @@ def make_results(root: Path, stems: tuple[str, ...] = ("overtake_low_risk",),
             "parameters": {"lane_width": 3.5, "steering.B": 0.5},
             "versions": {"python": "3.11.7", "fmpy": "0.3.32", "gcc": "12.2"},
             "platform": "Linux-x86_64", "date": "2026-12-13T08:00:00Z",
-            "git": {"commit": "0123456789abcdef", "dirty": False}}, indent=2), encoding="utf-8")
+            "git": {"commit": "0123456789abcdef", "dirty": False},
+            "wall_time_s": 1.25}, indent=2), encoding="utf-8")
     return root
