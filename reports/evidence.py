@@ -33,6 +33,21 @@ def rel_link(path: str | Path, start: str | Path) -> str:
     return Path(os.path.relpath(Path(path).resolve(), Path(start).resolve())).as_posix()
 
 
+REPO = Path(__file__).resolve().parents[1]
+
+
+def shown_path(path: str | Path, start: str | Path) -> str:
+    """How a file the report cites is named: relative to the report's folder when it is
+    inside it, relative to the repository for the tool's own files (catalogue, qualification
+    data), else as given. Never this machine's absolute location of the repository."""
+    p, s = Path(path).resolve(), Path(start).resolve()
+    if p.is_relative_to(s):
+        return p.relative_to(s).as_posix()
+    if p.is_relative_to(REPO):
+        return p.relative_to(REPO).as_posix()
+    return rel_link(p, s) if not Path(path).is_absolute() else str(path)
+
+
 @dataclass
 class EvidenceFile:
     link: str  # relative to the report's folder

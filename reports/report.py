@@ -28,7 +28,14 @@ from typing import Any
 from harness.outputs import atomic_path, atomic_write_text, prepare_out_dir
 from reports import reproduction
 from reports.can_trace import can_sections
-from reports.evidence import Evidence, load_regression, load_validation, rel_link, sha256_file
+from reports.evidence import (
+    Evidence,
+    load_regression,
+    load_validation,
+    rel_link,
+    sha256_file,
+    shown_path,
+)
 from reports.html import flatten, write_html
 from reports.junit import Case, Suite, write_junit
 from reports.metrics import MetricTrace, metric_traces
@@ -426,8 +433,8 @@ def write_report(results_dir: str | Path, out_dir: str | Path | None = None,
     common, differ = provenance(views)
     commit = _text(_get(views[0].res.run, "git.commit")) if views else NOT_RECORDED
     now = datetime.now(UTC)
-    cat_info = {"path": rel_link(cat_path, out), "sha256": sha256_file(cat_path)}
-    qual_info = {"path": rel_link(qual.path, out), "sha256": sha256_file(qual.path)}
+    cat_info = {"path": shown_path(cat_path, out), "sha256": sha256_file(cat_path)}
+    qual_info = {"path": shown_path(qual.path, out), "sha256": sha256_file(qual.path)}
     doc = {
         "title": qual.document["title"],
         "id": f"{qual.document['id_prefix']}-{commit[:8] if commit != NOT_RECORDED else 'NA'}",

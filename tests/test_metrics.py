@@ -7,7 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from reports.metrics import compute_metrics, damping_ratio, event_times, json_safe
+from reports.metrics import (
+    METRIC_SIGNALS,
+    compute_metrics,
+    damping_ratio,
+    event_times,
+    json_safe,
+    metric_traces,
+)
 
 DT = 0.01
 
@@ -180,3 +187,65 @@ def test_hands_off_effort_and_solve_time_metrics() -> None:
     assert m["solve_cpu_time_p99"] == pytest.approx(5e-5)
     del s["released"]
     assert math.isnan(compute_metrics(s)["omega_damping_released"])
+
+
+# --- traceability: signals, window and instant of each metric ----------------------------------
+
+
+def _at(s: dict[str, np.ndarray], name: str, t: float) -> float:
+    return float(s[name][int(np.searchsorted(s["time"], t - 1e-9))])
+
+
+def _traced_series() -> dict[str, np.ndarray]:
+    s = _series(20.0)
+    t = s["time"]
+    s["intention"][(t >= 2.0) & (t < 12.0)] = 1.0
+    s["LoSA"] = np.interp(t, [0, 3, 5, 12.5, 12.8, 20], [1, 1, 0, 0, 1, 1])
+    s["LoHA"] = np.interp(t, [0, 2, 4, 20], [0, 0, 0.9, 0.2])
+    s["ay"] = 2.0 * np.sin(0.7 * t)
+    s["ay"][1500] = -2.7  # the extreme, at 15.0 s, negative
+    s["T_driver"] = np.interp(t, [0, 2, 3, 20], [0, 0, -4.5, 0])
+    s["e_y"] = np.interp(t, [0, 2, 7, 12, 17, 20], [0, 0, 3.5, 3.5, 0.0, 0.05])
+    s["clearance_left"] = np.interp(t, [0, 6.3, 20], [5, 0.7, 9])
+    s["mpc_status"][[900, 950]] = 1
+    return s
+
+
+@pytest.mark.parametrize("window", ["all", "return"])
+def test_trace_instants_reproduce_the_metric_values(window: str) -> None:
+    s = _traced_series()
+    m = compute_metrics(s, window=window)
+    tr = metric_traces(s, window=window)
+    # every metric with an instant: the recorded sample there gives the metric's value
+    value_at = {"t_assist_abs_max": ("T_assist", abs), "t_driver_abs_max": ("T_driver", abs),
+                "ay_abs_max": ("ay", abs), "e_y_abs_max": ("e_y", abs),
+                "e_y_abs_final": ("e_y", abs), "min_clearance_left": ("clearance_left", float),
+                "losa_min": ("LoSA", float), "losa_final": ("LoSA", float),
+                "losa_initial": ("LoSA", float), "loha_max": ("LoHA", float)}
+    checked = 0
+    for name, (sig, fn) in value_at.items():
+        if name in m and name in tr and tr[name].t_extreme is not None:
+            assert fn(_at(s, sig, tr[name].t_extreme)) == m[name], name
+            assert tr[name].signals[0] == sig
+            checked += 1
+    assert checked >= 8
+    # window: the judged span; the return window starts at the return
+    assert tr["ay_abs_max"].window == (pytest.approx(m["window_start"]), 20.0)
+    if window == "return":
+        assert tr["ay_abs_max"].t_extreme == pytest.approx(15.0)
+    # instants of events: the LoHA rise and the first failed MPC step
+    if window == "all":
+        assert tr["loha_rise_time"].t_extreme - m["t_intention"] == pytest.approx(
+            m["loha_rise_time"])
+        assert tr["mpc_failed_steps"].t_extreme == pytest.approx(9.0)
+        assert tr["losa_max_rise"].window[0] == pytest.approx(2.0)  # from the intention
+
+
+def test_every_metric_has_signals() -> None:
+    s = _traced_series()
+    m = compute_metrics(s)
+    tr = metric_traces(s)
+    missing = [k for k in m if k not in ("window_start", "e_y_abs_max_settled") and
+               k not in METRIC_SIGNALS]
+    assert not missing
+    assert set(tr) <= set(m)

@@ -48,7 +48,7 @@ def test_all_checks_run_and_pass(report: tuple[int, str, Path]) -> None:
                    "PLANT-STE-NONLIN",
                    "CTRL-T_assist", "CTRL-LoSA", "DET-PLANT", "DET-SCENARIO", "CONV-ORDER",
                    "CONV-ERROR-1MS", "CONV-LOOP-ORDER", "CONV-LOOP-1MS", "LOHA-PM", "LOHA-GM",
-                   "LOHA-ZETA"):
+                   "LOHA-ZETA", "IND-FUZZY-LOHA", "IND-FUZZY-LOSA", "IND-MPC-QP", "PROV-GIT"):
         assert needed in ids
     assert f"report: {out / 'validation.html'}" in printed
 

@@ -119,7 +119,7 @@ def qp_first_torque(p: Mapping[str, float], u: Mapping[str, float], T_prev: floa
     prob = osqp.OSQP()
     prob.setup(P=sparse.triu(sparse.csc_matrix(H), format="csc"), q=q, A=A_c, l=lo, u=hi,
                eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, polishing=False, verbose=False)
-    res = prob.solve()
+    res = prob.solve(raise_error=False)  # a failed solve shows as its status
     return float(_refine(H, q, A_c.toarray(), lo, hi, res.x, res.y)[0]), str(res.info.status)
 
 
