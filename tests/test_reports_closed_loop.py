@@ -148,3 +148,31 @@ def test_junit_matches_the_verdicts(rendered: tuple[Path, str]) -> None:
         failed = {c.get("name") for c in suite.iter("testcase")
                   if c.find("failure") is not None}
         assert failed == {v["id"] for v in sc["verdicts"] if not v["passed"]}
+
+
+def test_replay_from_the_csv_and_row_alignment(rendered: tuple[Path, str]) -> None:
+    """docs/results-format.md: the controller's outputs of the step from t_k (computed from the
+    inputs in row k) land in row k + 1. Replaying the controller FMU alone on the recorded
+    inputs reproduces them bit for bit, which the lossless CSV makes possible."""
+    from harness.validation.suite import DirectFmu, fmu_paths
+
+    results, _ = rendered
+    s = read_timeseries(results / "overtake_low_risk" / "timeseries.csv")
+    runj = json.loads((results / "overtake_low_risk" / "run.json").read_text())
+    params = runj["parameters"]["SharedController"]
+    fmu = DirectFmu(fmu_paths(["SharedController"])["SharedController"], params)
+    outs = ["T_assist", "LoSA", "LoHA", "T_mpc"]
+    try:
+        fmu.initialize({n: s[n][0] for n in fmu.inputs})
+        assert fmu.get(outs) == [s[o][0] for o in outs]  # row 0: after initialization
+        h = runj["scenario"]["rates"]["controller"]
+        same_row = 0.0
+        for k in range(400):  # 4 s: the intention, LoSA leaving automated
+            fmu.set({n: s[n][k] for n in fmu.inputs})
+            fmu.fmu.doStep(currentCommunicationPoint=s["time"][k], communicationStepSize=h)
+            y = fmu.get(outs)
+            assert y == [s[o][k + 1] for o in outs], k  # bit-identical, in row k + 1
+            same_row = max(same_row, abs(y[0] - s["T_assist"][k]))
+        assert same_row > 1e-3  # the alignment matters: row k would be a different value
+    finally:
+        fmu.close()
