@@ -142,12 +142,20 @@ def _draw_birds_eye(fig: plt.Figure, ax: plt.Axes, s: Series, lane_width: float,
     if "x" in s and "y" in s:
         x, y = s["x"], s["y"]
         if "LoSA" in s and controller_on:
-            pts = np.column_stack([x, y]).reshape(-1, 1, 2)
+            # at most ~600 coloured segments: finer than the plot resolves, and fast to draw
+            k = np.unique(np.append(np.arange(0, len(x), max(len(x) // 600, 1)), len(x) - 1))
+            pts = np.column_stack([x[k], y[k]]).reshape(-1, 1, 2)
             lc = LineCollection(np.concatenate([pts[:-1], pts[1:]], axis=1), cmap=LOSA_CMAP,
                                 norm=plt.Normalize(0, 1), lw=2.2)
-            lc.set_array(s["LoSA"][:-1])
+            lc.set_array(s["LoSA"][k][:-1])
             ax.add_collection(lc)
-            fig.colorbar(lc, ax=ax, label="ego LoSA [-]", pad=0.01, fraction=0.04)
+            # inside the axes, bottom right, below the right lane edge (no curve there), so
+            # the trajectory keeps the width of the time panels below it
+            cax = ax.inset_axes([0.80, 0.07, 0.18, 0.05])
+            cb = fig.colorbar(lc, cax=cax, orientation="horizontal")
+            cb.set_label("ego colour: LoSA [-]", fontsize=7, labelpad=2)
+            cb.ax.xaxis.set_label_position("top")
+            cb.ax.tick_params(labelsize=6)
         else:
             ax.plot(x, y, color=C["blue"], lw=2.0, label="ego")
         ax.plot(x[marks], y[marks], "o", color=C["black"], ms=3, label="ego every 2 s")
@@ -175,32 +183,38 @@ def _draw_birds_eye(fig: plt.Figure, ax: plt.Axes, s: Series, lane_width: float,
     _legend(ax)
 
 
-def _save(fig: plt.Figure, png_path: Path, svg: bool) -> Path:
+def _save(fig: plt.Figure, png_path: Path, svg: bool, svg_path: Path | None = None) -> Path:
     png_path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png_path, dpi=PNG_DPI)
     if svg:  # text as text (searchable, smaller), not as glyph outlines
+        fig.set_layout_engine("none")  # keep the layout of the PNG: computed once
         with plt.rc_context({"svg.fonttype": "none"}):
-            fig.savefig(png_path.with_suffix(".svg"))
+            fig.savefig(svg_path or png_path.with_suffix(".svg"), format="svg")
     plt.close(fig)
     return png_path
 
 
 def plot_figure4(src: str | Path | Mapping[str, np.ndarray], png_path: str | Path,
                  title: str = "", lane_width: float = LANE_WIDTH, marks: Sequence[Mark] = (),
-                 controller_on: bool = True, svg: bool = True) -> Path:
+                 controller_on: bool = True, svg: bool = True, svg_path: Path | None = None
+                 ) -> Path:
     """The paper's Figure 4 layout: the trajectory (bird's-eye) row, then five panels sharing
     time: torques, LoHA/LoSA, lateral error with lane markings, lateral acceleration, TTC with
     the left-lane vehicle (clipped). ``controller_on`` False (a manual baseline): the
     authorities, which do not act, are not drawn."""
     s = _with_derived(_series(src))
     png_path = Path(png_path)
-    fig = plt.figure(figsize=(10, 12), constrained_layout=True)
-    gs = fig.add_gridspec(6, 1, height_ratios=[1.5, 1.2, 0.9, 1, 0.9, 0.8])
-    top = fig.add_subplot(gs[0])
+    # a fixed layout (legends in the right margin): constrained layout cost a third of the
+    # drawing time and the panels have the same shape in every run
+    fig = plt.figure(figsize=(10, 12))
+    top = fig.add_subplot(fig.add_gridspec(1, 1, left=0.08, right=0.76, top=0.935,
+                                           bottom=0.775)[0])
     _draw_birds_eye(fig, top, s, lane_width, controller_on)
     top.set_title("trajectory (bird's-eye, axes not to scale)", fontsize=9)
-    axes = [fig.add_subplot(gs[1])]
-    axes += [fig.add_subplot(gs[i], sharex=axes[0]) for i in range(2, 6)]
+    gs = fig.add_gridspec(5, 1, height_ratios=[1.2, 0.9, 1, 0.9, 0.8], left=0.08,
+                          right=0.76, top=0.72, bottom=0.045, hspace=0.2)
+    axes = [fig.add_subplot(gs[0])]
+    axes += [fig.add_subplot(gs[i], sharex=axes[0]) for i in range(1, 5)]
     t = s["time"]
 
     torques = _TORQUES if controller_on else _TORQUES[:1]
@@ -269,7 +283,7 @@ def plot_figure4(src: str | Path | Mapping[str, np.ndarray], png_path: str | Pat
     axes[-1].set_xlim(t[0], t[-1])
     if title:
         fig.suptitle(title)
-    return _save(fig, png_path, svg)
+    return _save(fig, png_path, svg, svg_path)
 
 
 def traffic_tracks(s: Mapping[str, np.ndarray]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -305,7 +319,8 @@ def plot_birds_eye(src: str | Path | Mapping[str, np.ndarray], png_path: str | P
     """Road lanes, the ego path (coloured by LoSA when the controller acts) and the traffic
     vehicles' paths, with markers every 2 s so relative positions can be read off."""
     s = _series(src)
-    fig, ax = plt.subplots(figsize=(10, 3.6), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(10, 3.6))
+    fig.subplots_adjust(left=0.08, right=0.8, top=0.9, bottom=0.14)
     _draw_birds_eye(fig, ax, s, lane_width, controller_on)
     ax.set_title(title or "bird's-eye view (axes not to scale)", fontsize=10)
     return _save(fig, Path(png_path), svg)

@@ -535,8 +535,9 @@ def write_results(sc: Scenario, out: Path, series: Mapping[str, Any], built: Bui
             from reports.figures import plot_figure4
         except ImportError:  # reports not installed: the figure is optional
             return
-        with atomic_path(out / "figure4.png") as tmp:
-            plot_figure4(out / "timeseries.csv", tmp, title=sc.name, lane_width=sc.lane_width)
+        with atomic_path(out / "figure4.png") as png, atomic_path(out / "figure4.svg") as svg:
+            plot_figure4(series, png, title=sc.name, lane_width=sc.lane_width,
+                         controller_on=sc.controller.enabled, svg_path=svg)
 
 
 def run_scenario(sc: Scenario, out_root: Path | None, fmu_paths: Mapping[str, Path] | None = None,
