@@ -78,6 +78,17 @@ class Evidence:
     def counts(self) -> dict[str, int]:
         return {s: sum(c.status == s for c in self.checks) for s in ("pass", "fail", "n/a")}
 
+    def by_group(self) -> list[dict[str, object]]:
+        """One line per group (scenario): checks passed of total, the passing ones by name,
+        the others with their reason: the compact form of long per-signal lists."""
+        out: list[dict[str, object]] = []
+        for g in dict.fromkeys(c.group for c in self.checks):
+            cs = [c for c in self.checks if c.group == g]
+            out.append({"group": g, "status": _status(cs), "n": len(cs),
+                        "passed": [c.id for c in cs if c.status == "pass"],
+                        "other": [c for c in cs if c.status != "pass"]})
+        return out
+
 
 def _status(checks: list[Check]) -> str:
     if any(c.status == "fail" for c in checks):

@@ -194,6 +194,17 @@ def comparison(view: ScenarioView, other: ScenarioView, catalogue: Mapping[str, 
             "rows": rows}
 
 
+def _title(label: str, name: str) -> str:
+    """"S1 high risk: overtaking, high collision risk" from the label and the scenario's name
+    (the name's own label prefix, e.g. "S1 ", is not repeated)."""
+    if name.startswith(label):
+        return name
+    first = label.split()[0] if label.split() else ""
+    if first and name.startswith(first + " "):
+        name = name[len(first) + 1:]
+    return f"{label}: {name}"
+
+
 def scenario_view(res: ScenarioResult, info: ScenarioInfo, catalogue: Mapping[str, Requirement],
                   extras: Mapping[str, Mapping[str, Any]], fig_dir: Path, out: Path
                   ) -> ScenarioView:
@@ -208,9 +219,9 @@ def scenario_view(res: ScenarioResult, info: ScenarioInfo, catalogue: Mapping[st
                                 limit="completed", status="fail", reason=res.run_error))
     on = _controller_on(res.run)
     marks = marks_for(res.verdicts, traces, series)
-    name = str(res.run.get("scenario", {}).get("name") or res.stem)
     view = ScenarioView(res=res, info=info, anchor=res.stem,
-                        title=f"{info.label}: {name}", rows=rows, controller_on=on,
+                        title=_title(info.label, str(res.run.get("scenario", {}).get("name")
+                                                     or res.stem)), rows=rows, controller_on=on,
                         traces=traces)
     view.figures = _figures(res, series, marks, lane, on, fig_dir, out)
     return view
