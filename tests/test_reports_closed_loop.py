@@ -154,7 +154,7 @@ def test_replay_from_the_csv_and_row_alignment(rendered: tuple[Path, str]) -> No
     """docs/results-format.md: the controller's outputs of the step from t_k (computed from the
     inputs in row k) land in row k + 1. Replaying the controller FMU alone on the recorded
     inputs reproduces them bit for bit, which the lossless CSV makes possible."""
-    from harness.validation.suite import DirectFmu, fmu_paths
+    from harness.validation.common import DirectFmu, fmu_paths
 
     results, _ = rendered
     s = read_timeseries(results / "overtake_low_risk" / "timeseries.csv")

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from harness.validation import common as validate
 from harness.validation import independent_fuzzy, independent_mpc
-from harness.validation import suite as validate
 
 
 @pytest.fixture(scope="module")
