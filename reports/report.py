@@ -329,8 +329,10 @@ def junit_suites(views: list[ScenarioView], uncovered: list[Requirement],
             if r.id == RUN_ID:
                 status = "error"
             msg = r.reason or f"measured {r.measured}, required {r.limit}"
-            out = (f"{r.id}: {r.text}\nmetric {r.metric} on {r.signals}, window {r.window}: "
-                   f"measured {r.measured} (extreme at {r.t_extreme}), required {r.limit}")
+            out = (f"{r.id}: {r.text}" + (f" (source: {r.source})" if r.source else "")
+                   + f"\nscenario {r.scenario} ({res.stem}); metric {r.metric} on {r.signals}, "
+                   f"window {r.window}: measured {r.measured} (extreme at {r.t_extreme}), "
+                   f"required {r.limit}")
             cases.append(Case(
                 name=r.id, classname=f"scmil.{res.stem}", status=status, message=msg,
                 details=out + (f"\n{r.reason}" if r.reason else ""), time=wall / n,

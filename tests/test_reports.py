@@ -370,3 +370,30 @@ def test_incomplete_run_is_noted(tmp_path: Path) -> None:
     assert err is not None and "vehicle.vx not finite" in err.get("message")
     assert '<td class="id">RUN</td>' in html and "The simulation ran to its end" in html
     assert suite.find("testcase[error]").get("name") == "RUN"
+
+
+def test_source_and_rationale_shown_when_the_catalogue_has_them() -> None:
+    """The catalogue's schema may carry `source` / `rationale` (read with .get): the trace rows
+    show them from the raw entries, and from the requirement when it has the attribute."""
+    import dataclasses
+
+    from reports.metrics import MetricTrace
+    from reports.requirements import evaluate
+    from reports.trace import trace_rows
+
+    cat = load_catalogue()
+    v = evaluate(["S2-AY", "S2-TDRIVER"], {"ay_abs_max": 0.7, "t_driver_abs_max": 3.3}, cat)
+    traces = {"ay_abs_max": MetricTrace(("ay",), (0.0, 14.0), 3.25)}
+    extras = {"S2-AY": {"source": "paper Fig. 4c", "rationale": "comfort"}}
+    rows = {r.id: r for r in trace_rows(v, traces, "S2 low risk", cat, extras)}
+    assert (rows["S2-AY"].source, rows["S2-AY"].rationale) == ("paper Fig. 4c", "comfort")
+    assert rows["S2-AY"].t_extreme == "3.25 s" and rows["S2-AY"].window == "0.00 – 14.00 s"
+    assert rows["S2-TDRIVER"].source == "" and rows["S2-TDRIVER"].t_extreme == "—"
+
+    @dataclasses.dataclass(frozen=True)
+    class WithSource:
+        source: str = "issue 11 catalogue"
+        rationale: str = ""
+
+    rows = trace_rows(v[:1], traces, "S2 low risk", {"S2-AY": WithSource()}, {})
+    assert rows[0].source == "issue 11 catalogue"
