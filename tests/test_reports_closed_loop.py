@@ -150,29 +150,38 @@ def test_junit_matches_the_verdicts(rendered: tuple[Path, str]) -> None:
         assert failed == {v["id"] for v in sc["verdicts"] if not v["passed"]}
 
 
-def test_replay_from_the_csv_and_row_alignment(rendered: tuple[Path, str]) -> None:
+def test_replay_from_the_csv_and_row_alignment(tmp_path: Path) -> None:
     """docs/results-format.md: the controller's outputs of the step from t_k (computed from the
-    inputs in row k) land in row k + 1. Replaying the controller FMU alone on the recorded
-    inputs reproduces them bit for bit, which the lossless CSV makes possible."""
+    inputs in row k) land in row k + 1. Recorded at the controller's own step (1 ms), replaying
+    the controller FMU alone on the recorded inputs reproduces them bit for bit, which the
+    lossless CSV makes possible."""
+    import dataclasses
+
+    from harness.scenario.runner import judge, simulate_scenario, write_results
     from harness.validation.common import DirectFmu, fmu_paths
 
-    results, _ = rendered
-    s = read_timeseries(results / "overtake_low_risk" / "timeseries.csv")
-    runj = json.loads((results / "overtake_low_risk" / "run.json").read_text())
-    params = runj["parameters"]["SharedController"]
-    fmu = DirectFmu(fmu_paths(["SharedController"])["SharedController"], params)
-    outs = ["T_assist", "LoSA", "LoHA", "T_mpc"]
+    sc = load_scenario(SCENARIOS[1])
+    h = sc.rates["controller"]
+    sc = dataclasses.replace(sc, duration=3.0, record_step=h)
+    series, built, error, wall = simulate_scenario(sc)
+    assert error is None
+    metrics, verdicts, passed = judge(sc, series)
+    write_results(sc, tmp_path, series, built, metrics, verdicts, passed, error, wall,
+                  figure=False, mf4=False)
+    s = read_timeseries(tmp_path / "timeseries.csv")
+    fmu = DirectFmu(fmu_paths(["SharedController"])["SharedController"],
+                    built.parameters["SharedController"])
+    outs = ["T_assist", "LoSA", "LoHA", "T_mpc", "T_loha", "theta_ref"]
     try:
         fmu.initialize({n: s[n][0] for n in fmu.inputs})
         assert fmu.get(outs) == [s[o][0] for o in outs]  # row 0: after initialization
-        h = runj["scenario"]["rates"]["controller"]
         same_row = 0.0
-        for k in range(400):  # 4 s: the intention, LoSA leaving automated
+        for k in range(len(s["time"]) - 1):
             fmu.set({n: s[n][k] for n in fmu.inputs})
             fmu.fmu.doStep(currentCommunicationPoint=s["time"][k], communicationStepSize=h)
             y = fmu.get(outs)
             assert y == [s[o][k + 1] for o in outs], k  # bit-identical, in row k + 1
             same_row = max(same_row, abs(y[0] - s["T_assist"][k]))
-        assert same_row > 1e-3  # the alignment matters: row k would be a different value
+        assert same_row > 1e-4  # the alignment matters: row k would be a different value
     finally:
         fmu.close()

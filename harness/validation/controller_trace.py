@@ -24,6 +24,17 @@ class ControllerTrace:
     h: float  # communication step (s)
     N: int  # MPC horizon (kappa_preview inputs)
     Ts: float  # MPC prediction step (s)
+    every: int = 1  # MPC (and arbitration) every this many communication steps
+
+    @property
+    def mpc_steps(self) -> range:
+        """k of the steps that ran the MPC and the arbitration (from t_k, outputs in k + 1);
+        the steps between are the 1 kHz LoHA loop, which holds their outputs."""
+        return range(0, len(self.t) - 1, self.every)
+
+    @property
+    def dt_mpc(self) -> float:
+        return self.every * self.h
 
 
 def record_controller(path: Path, t_end: float = 9.0) -> ControllerTrace:
@@ -60,6 +71,9 @@ def record_controller(path: Path, t_end: float = 9.0) -> ControllerTrace:
     finally:
         fmu.close()
     n_prev = sum(1 for c in names if c.startswith("kappa_preview_"))
+    # the FMU runs the MPC at its first step and then every Ts_mpc (>= h; FMUs without an
+    # inner loop run it every step)
+    every = max(int(round(consts.get("Ts_mpc", h) / h)), 1)
     return ControllerTrace(t=t, u={c: U[:, i] for i, c in enumerate(names)},
                            y={c: Y[:, i] for i, c in enumerate(outs)}, params=consts, h=h,
-                           N=n_prev, Ts=float(consts["Ts"]))
+                           N=n_prev, Ts=float(consts["Ts"]), every=every)

@@ -4,7 +4,8 @@ file controller/arbitration.toml read with tomllib here (not through controller.
 
 Step by step on the validation trajectory, from the FMU's own inputs and its filtered
 ``de_y_dt`` output: LoHA directly, LoSA through the rate limit written out again here
-(LoSA_k+1 = LoSA_k + clip(target − LoSA_k, −down·h, up·h)) from the FMU's previous LoSA.
+(LoSA_k+1 = LoSA_k + clip(target − LoSA_k, −down·dt, up·dt)) from the FMU's previous LoSA,
+at every MPC step (dt = Ts_mpc); between them the FMU must hold both values.
 The preprocessing of arbitration.toml ([derived]: |e_y|, the speed away from the reference
 de_y/dt · e_y / sqrt(e_y² + e0²), |T_driver|) is re-implemented with numpy.
 """
@@ -97,10 +98,15 @@ def check_arbitration(paths: Mapping[str, Path],
             systems = simpful_systems(data)
         tr = record_controller(paths["SharedController"])
         n = len(tr.t) - 1
-        loha = np.empty(n)
+        loha = np.empty(n)  # the independent value for the FMU's outputs after step k
         losa = np.empty(n)
-        down, up = tr.params["losa_rate_down"] * tr.h, tr.params["losa_rate_up"] * tr.h
+        dt = tr.dt_mpc
+        down, up = tr.params["losa_rate_down"] * dt, tr.params["losa_rate_up"] * dt
+        mpc = set(tr.mpc_steps)
         for k in range(n):
+            if k not in mpc:  # the inner loop holds the arbitration's outputs
+                loha[k], losa[k] = loha[k - 1], losa[k - 1]
+                continue
             e_y, dey = tr.u["e_y"][k], tr.y["de_y_dt"][k + 1]
             crisp = {"e_y": abs(e_y), "de_y": dey * e_y / math.sqrt(e_y * e_y + e0 * e0),
                      "T_driver": abs(tr.u["T_driver"][k]),
@@ -120,7 +126,8 @@ def check_arbitration(paths: Mapping[str, Path],
             dev = float(np.max(np.abs(tr.y[col][1:] - mine)))
             fmu = tr.y[col][1:]
             rows.append(_row(rid, text, dev, FUZZY_ABS_TOL, evidence=(
-                f"{n} steps of {tr.h:g} s; FMU {col} visited {fmu.min():.2f}..{fmu.max():.2f}")))
+                f"{n} steps of {tr.h:g} s, arbitration every {dt:g} s; FMU {col} visited "
+                f"{fmu.min():.2f}..{fmu.max():.2f}")))
     except NotAvailable as exc:
         rows = [_na(i, t, str(exc)) for i, t in zip(ids, texts, strict=True)]
     except Exception as exc:

@@ -169,22 +169,24 @@ def check_mpc(paths: Mapping[str, Path],
         tr = record_controller(paths["SharedController"])
         p = {**tr.params, **(overrides or {})}
         devs, statuses, active = [], set(), 0
-        for k in range(len(tr.t) - 1):
+        dt = tr.dt_mpc  # the FMU's QP rate row over its MPC period
+        for k in tr.mpc_steps:
             if tr.y["mpc_status"][k + 1] != 0:
                 continue  # the FMU's fallback, not a QP solution
             u = {name: col[k] for name, col in tr.u.items()}
-            T0, status = qp_first_torque(p, u, tr.y["T_mpc"][k], tr.h, tr.N, tr.Ts)
+            T0, status = qp_first_torque(p, u, tr.y["T_mpc"][k], dt, tr.N, tr.Ts)
             statuses.add(status)
             devs.append(abs(T0 - tr.y["T_mpc"][k + 1]))
             active += abs(abs(T0) - p["T_max"]) < 1e-6 or abs(T0 - tr.y["T_mpc"][k]) > \
-                p["dT_max"] * tr.h - 1e-6
+                p["dT_max"] * dt - 1e-6
         if not devs:
             raise AssertionError("the FMU solved no QP on the trajectory")
         tm = tr.y["T_mpc"]
         row = _row(rid, text, float(max(devs)), MPC_ABS_TOL, unit="N·m", evidence=(
-            f"{len(devs)} QPs (N = {tr.N}, Ts = {tr.Ts:g} s); FMU T_mpc {tm.min():.2f}.."
-            f"{tm.max():.2f} N·m; {active} steps with a bound or rate limit active; OSQP "
-            f"status {', '.join(sorted(statuses))}; median |Δ| {np.median(devs):.2g} N·m"))
+            f"{len(devs)} QPs (N = {tr.N}, Ts = {tr.Ts:g} s, every {dt:g} s); FMU T_mpc "
+            f"{tm.min():.2f}..{tm.max():.2f} N·m; {active} steps with a bound or rate limit "
+            f"active; OSQP status {', '.join(sorted(statuses))}; median |Δ| "
+            f"{np.median(devs):.2g} N·m"))
         rows = [row]
     except NotAvailable as exc:
         rows = [_na(rid, text, str(exc))]
