@@ -309,6 +309,10 @@ METRIC_SIGNALS: dict[str, tuple[str, ...]] = {
     "loha_max": ("LoHA",), "loha_rise_time": ("LoHA", "intention"),
     "mpc_failed_steps": ("mpc_status",), "t_intention": ("intention",),
     "t_release": ("released",), "t_return": ("intention", "released"),
+    "t_driver_above_4_duration": ("T_driver",), "solve_time_max": ("solve_time",),
+    "solve_time_p99": ("solve_time",), "solve_cpu_time_max": ("solve_cpu_time",),
+    "solve_cpu_time_p99": ("solve_cpu_time",), "omega_abs_max_released": ("omega", "released"),
+    "omega_damping_released": ("omega", "released"), "loha_at_release": ("LoHA", "released"),
 }
 
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from reports.metrics import (
+    METRIC_NAMES,
     METRIC_SIGNALS,
     compute_metrics,
     damping_ratio,
@@ -245,7 +246,5 @@ def test_every_metric_has_signals() -> None:
     s = _traced_series()
     m = compute_metrics(s)
     tr = metric_traces(s)
-    missing = [k for k in m if k not in ("window_start", "e_y_abs_max_settled") and
-               k not in METRIC_SIGNALS]
-    assert not missing
+    assert METRIC_NAMES - {"window_start"} <= set(METRIC_SIGNALS)  # every metric traceable
     assert set(tr) <= set(m)

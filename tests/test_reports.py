@@ -88,7 +88,8 @@ def test_verdict_rows_trace_to_the_signal(rendered: tuple[Path, Path, str]) -> N
     s = synth_series()
     # ID, requirement, signals, window, metric, measured, extreme at, limit, verdict
     rid, req, sig, win, metric, measured, t_ext, limit, verdict = rows["S2-TDRIVER"]
-    assert (sig, metric, limit) == ("T_driver", "t_driver_abs_max", "≤ 6 N·m")
+    assert (sig, metric, limit) == ("T_driver", "t_driver_abs_max",
+                                    load_catalogue()["S2-TDRIVER"].limit_text())
     assert win == f"{s['time'][0]:.2f} – {s['time'][-1]:.2f} s"
     # the instant of the extreme is that of the recorded series (synthetic: peak at 3.5 s)
     assert t_ext == f"{s['time'][np.argmax(np.abs(s['T_driver']))]:.2f} s" == "3.50 s"
@@ -109,7 +110,9 @@ def test_document_structure(rendered: tuple[Path, Path, str]) -> None:
     titles = [h.text_content() for h in doc.xpath("//section[@class='scenario']/h2")]
     assert [t.split(":")[0] for t in titles] == ["S1 high risk", "S2 low risk", "S3 return"]
     toc = [a.get("href") for a in doc.xpath("//nav[@class='toc']//a")]
-    assert toc[:2] == ["#summary", "#scenarios"] and "#qualification" in toc
+    assert toc[0] == "#summary" and "#scenarios" in toc and "#qualification" in toc
+    assert "#reproduction" in toc  # the reproduction-of-the-paper table, before the scenarios
+    assert toc.index("#reproduction") < toc.index("#scenarios")
     for anchor in toc:
         assert doc.get_element_by_id(anchor[1:]) is not None
     # tool qualification from docs/qualification.toml; the catalogue with its hash
@@ -386,9 +389,12 @@ def test_source_and_rationale_shown_when_the_catalogue_has_them() -> None:
     traces = {"ay_abs_max": MetricTrace(("ay",), (0.0, 14.0), 3.25)}
     extras = {"S2-AY": {"source": "paper Fig. 4c", "rationale": "comfort"}}
     rows = {r.id: r for r in trace_rows(v, traces, "S2 low risk", cat, extras)}
-    assert (rows["S2-AY"].source, rows["S2-AY"].rationale) == ("paper Fig. 4c", "comfort")
+    # the requirement's own source when the catalogue gives one, else the raw entry's
+    assert rows["S2-AY"].source == (cat["S2-AY"].source or "paper Fig. 4c")
+    assert rows["S2-AY"].rationale == "comfort"
     assert rows["S2-AY"].t_extreme == "3.25 s" and rows["S2-AY"].window == "0.00 – 14.00 s"
-    assert rows["S2-TDRIVER"].source == "" and rows["S2-TDRIVER"].t_extreme == "—"
+    assert rows["S2-TDRIVER"].source == cat["S2-TDRIVER"].source
+    assert rows["S2-TDRIVER"].t_extreme == "—"
 
     @dataclasses.dataclass(frozen=True)
     class WithSource:
