@@ -113,11 +113,13 @@ def test_missing_evidence_is_said(tmp_path: Path) -> None:
 
 def test_bad_evidence_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]
                                        ) -> None:
+    from harness.commands import cli  # its handler turns a UserError into exit 2
+
     root = make_results(tmp_path / "r")
-    assert report.main([str(root), "--validation", str(tmp_path / "none")]) == 2
+    assert cli.main(["report", str(root), "--validation", str(tmp_path / "none")]) == 2
     assert "validation report not found" in capsys.readouterr().err
     bad = tmp_path / "bad.toml"
     bad.write_text("[document]\ntitle = 'x'\n")
-    assert report.main([str(root), "--qualification", str(bad)]) == 2
+    assert cli.main(["report", str(root), "--qualification", str(bad)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("scmil: error: ") and "bad.toml" in err and "id_prefix" in err
