@@ -96,6 +96,11 @@ class ScenarioView:
     traces: dict[str, MetricTrace] = field(default_factory=dict)
 
     @property
+    def warnings(self) -> list[tuple[str, str]]:
+        """The run's warnings (run.json), as :func:`traceability` lists them."""
+        return dict(traceability(self.res.run)).get("Warnings", [])
+
+    @property
     def status(self) -> str:
         if any(r.status == "fail" for r in self.rows):
             return "fail"
@@ -228,6 +233,25 @@ def scenario_view(res: ScenarioResult, info: ScenarioInfo, catalogue: Mapping[st
 
 
 # --- order, provenance, tool identification --------------------------------------------------
+
+
+def traceability(run: Mapping[str, Any]) -> list[tuple[str, list[tuple[str, str]]]]:
+    """One run.json as labelled groups: provenance, FMUs, and the warnings the run coped with
+    (FMU diagnostics, fast path off, ...), which the report shows in the scenario's section."""
+    groups = [
+        ("Provenance", [(k, _text(_get(run, k))) for k in ("git.commit", "git.dirty", "date",
+                                                            "scenario.path",
+                                                            "scenario.sha256")]),
+        ("FMUs", [(f"{name}.{key}", _text(info.get(key)))
+                  for name, info in (run.get("fmus") or {}).items() if isinstance(info, Mapping)
+                  for key in ("path", "sha256", "guid")]),
+    ]
+    warnings = run.get("warnings")
+    if warnings:
+        groups.append(("Warnings", [(f"warning {i}", _text(w))
+                                    for i, w in enumerate(warnings, 1)]))
+    return groups
+
 
 
 def ordered(results: list[ScenarioResult], catalogue: Mapping[str, Requirement],

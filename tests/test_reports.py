@@ -403,3 +403,15 @@ def test_source_and_rationale_shown_when_the_catalogue_has_them() -> None:
 
     rows = trace_rows(v[:1], traces, "S2 low risk", {"S2-AY": WithSource()}, {})
     assert rows[0].source == "issue 11 catalogue"
+
+
+def test_run_warnings_shown_in_the_scenario_section(tmp_path: Path) -> None:
+    root = make_results(tmp_path / "r")
+    p = root / "overtake_low_risk" / "run.json"
+    data = json.loads(p.read_text())
+    data["warnings"] = ["Vehicle.fmu: fast path cannot apply (scaled port)"]
+    p.write_text(json.dumps(data))
+    paths = report.write_report(root, tmp_path / "o")
+    doc = lxml.html.fromstring(paths["html"].read_text(encoding="utf-8"))
+    sec = doc.get_element_by_id("overtake_low_risk").text_content()
+    assert "warning: Vehicle.fmu: fast path cannot apply (scaled port)" in sec
