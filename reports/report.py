@@ -18,6 +18,7 @@ import hashlib
 import json
 import math
 import sys
+import tempfile
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -456,8 +457,6 @@ def write_report(results_dir: str | Path, out_dir: str | Path | None = None,
     extras = catalogue_extras(cat_path)
     views = [scenario_view(r, info, cat, extras, fig_dir, out)
              for r, info in ordered(results, cat, qual)]
-    import tempfile
-
     with tempfile.TemporaryDirectory(prefix="scmil-report-") as tmp:
         can = can_sections(results, Path(tmp))  # CAN trace / HiL timing (can_trace.py)
     by_stem = {v.res.stem: v for v in views}
