@@ -47,6 +47,14 @@ high = 1.05
 GOALS = {"runs_per_min_2": 300.0, "efficiency": 0.85, "fixed_cost_ms": 50.0}
 
 
+def _placement(paths: dict) -> dict[str, bool]:
+    """Out of process or not, per model, decided here as ``scmil sweep`` does: on the worker
+    the FMUs sit in its cache, where they no longer look built by this project."""
+    from harness.scenario.runner import project_built
+
+    return {m: not project_built(p) for m, p in paths.items()}
+
+
 def _throughput(workers: int, runs: int, seed: int, tmp: Path, paths: dict,
                 hashes: dict) -> dict[str, Any]:
     from harness.sweep.execute import run_sweep
@@ -57,7 +65,7 @@ def _throughput(workers: int, runs: int, seed: int, tmp: Path, paths: dict,
     spec = load_sweep(spec_file, hashes)
     t0 = time.perf_counter()
     out = run_sweep(spec, tmp / f"out_{workers}", paths, hashes, workers=workers,
-                    keep_series="none", progress=False)
+                    keep_series="none", progress=False, isolate=_placement(paths))
     total = time.perf_counter() - t0
     if out.ran != runs or out.counts.get("aborted") or out.counts.get("crashed"):
         raise RuntimeError(f"bench sweep with {workers} worker(s) did not run cleanly: "
@@ -88,7 +96,8 @@ def _fixed_cost(repeat: int, paths: dict, hashes: dict) -> dict[str, float]:
     blobs = dict(hashes)
     task = {"run_id": run_id("overtake_high_risk", data, hashes), "index": 0,
             "scenario": "overtake_high_risk", "values": {}, "data": data,
-            "base_path": str(base_path), "timeout": 60.0, "series": "none"}
+            "base_path": str(base_path), "timeout": 60.0, "series": "none",
+            "isolate": _placement(paths)}
     worker._local.pool = {}
     cold = worker.run_one(task, blobs)["wall_time"]  # fresh units: extract + instantiate
     runs = [worker.run_one(task, blobs) for _ in range(repeat)]
