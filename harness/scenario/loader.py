@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from harness import inputs
 from harness.errors import UserError
 from harness.inputs import check_size, read_toml
 from harness.scenario.bundled import SCENARIO_DIR
@@ -172,17 +173,8 @@ class _Ctx:
             if default is None:
                 raise self.err(full, "missing (required)")
             return default
-        v = data[key]
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise self.err(full, f"expected a number, got {type(v).__name__} {v!r}")
-        v = float(v)
-        if not math.isfinite(v):
-            raise self.err(full, f"must be finite, got {v}")
-        if lo is not None and (v <= lo if lo_open else v < lo):
-            raise self.err(full, f"out of range: {v:g} must be {'>' if lo_open else '>='} {lo:g}")
-        if hi is not None and v > hi:
-            raise self.err(full, f"out of range: {v:g} must be <= {hi:g}")
-        return v
+        return inputs.number(data[key], full, lambda what, where: self.err(where, what),
+                             lo=lo, hi=hi, lo_open=lo_open)
 
     def boolean(self, data: Mapping[str, Any], key: str, where: str, default: bool) -> bool:
         if key not in data:
