@@ -76,6 +76,8 @@ def test_minimal_file_and_defaults(tmp_path: Path) -> None:
     ('vehicle = "lead"', 'vehicle = "ghost"', "driver.event[1].vehicle", "unknown vehicle"),
     ("at_gap = 20.0", "at_gap = 20.0\nat_time = 1.0", "driver.event[1]",
      "exactly one trigger"),
+    ("[driver]\n", "[driver]\nletgo_time = -0.1\n", "driver.letgo_time", "out of range"),
+    ("[driver]\n", "[driver]\nk_align = 25.0\n", "driver.k_align", "out of range"),
     ("lane = 0", "lane = 2", "traffic[1].lane", "out of range"),
     ("lane = 0", "lane = 0.5", "traffic[1].lane", "integer"),
     ("length = 500.0", "length = -1.0", "road.segment[1].length", "out of range"),

@@ -459,3 +459,25 @@ def test_rows_of_several_scenarios_keep_all_their_columns(tmp_path: Path) -> Non
     rows = sorted(store.read().to_pylist(), key=lambda r: r["index"])
     assert rows[0]["verdict.S2-AY"] is None and rows[1]["verdict.S2-AY"] is False
     assert rows[1]["verdict.S1-AY"] is None
+
+
+@pytest.mark.parametrize("name", ["robustness", "risk_boundary", "driver_population",
+                                  "s1_paper_ay"])
+def test_bundled_sweeps_load_and_every_run_validates(name: str) -> None:
+    """Each bundled sweep file is read and every one of its runs passes the scenario loader
+    (load_sweep validates them all before anything runs)."""
+    spec = load_sweep(name)
+    assert spec.runs and len({r.run_id for r in spec.runs}) == len(spec.runs)
+
+
+def test_s1_paper_ay_judges_the_paper_band_on_every_determined_driver() -> None:
+    from harness.sweep.spec import scenario_of
+
+    spec = load_sweep("s1_paper_ay")
+    assert len(spec.runs) == 128
+    for r in spec.runs[:8]:
+        sc = scenario_of(r)
+        assert "S1-AY" in sc.requirements
+        # the sampled let-go time and torque limit reach the driver model
+        assert sc.driver.letgo_time == pytest.approx(r.values["driver.letgo_time"])
+        assert 10.0 <= sc.driver.T_max <= 25.0

@@ -1,11 +1,11 @@
 """``scmil sweep SPEC.toml --out DIR``: many variations of scenarios, on Dask, into a store.
 
 The sweep file (format: :mod:`harness.sweep.spec`; bundled ones by name: ``robustness``,
-``risk_boundary``, ``driver_population``) is read, sampled and every run's scenario validated
-before anything runs. Runs go to an embedded LocalCluster (``--workers N``, default one per
-core) or an existing Dask cluster (``--scheduler tcp://HOST:PORT``). Results: ``DIR/runs/``
-(Parquet, one row per run), ``DIR/scenarios/<run id>.toml``, ``DIR/series/``; ``scmil report
-DIR`` renders them. Running the same command again runs only what is missing.
+``risk_boundary``, ``driver_population``, ``s1_paper_ay``) is read, sampled and every run's
+scenario validated before anything runs. Runs go to an embedded LocalCluster (``--workers N``,
+default one per core) or an existing Dask cluster (``--scheduler tcp://HOST:PORT``). Results:
+``DIR/runs/`` (Parquet, one row per run), ``DIR/scenarios/<run id>.toml``, ``DIR/series/``;
+``scmil report DIR`` renders them. Running the same command again runs only what is missing.
 
 Exit status: 0 when every run ran to its end (requirements met or not: pass rates are judged
 by ``scmil report DIR``, ``--strict`` for an exit status), 1 when a run aborted or crashed, 2
@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="scmil sweep", description=__doc__.split("\n")[0])
     ap.add_argument("spec", metavar="SPEC.toml",
                     help="sweep file, or the name of a bundled sweep (robustness, "
-                         "risk_boundary, driver_population)")
+                         "risk_boundary, driver_population, s1_paper_ay)")
     ap.add_argument("--out", type=Path, required=True, help="sweep folder (created; resumed)")
     ap.add_argument("--workers", type=int, default=None,
                     help="worker processes of the embedded LocalCluster (default: one per core)")
