@@ -245,8 +245,10 @@ def can_section(folder: Path, run: Mapping[str, Any], workdir: Path, stem: str) 
                           "Command frames and supervision events on the run's timeline")):
         if png is not None:
             images.append(Image.from_png(png, caption))
+    # relative to the results folder: the report travels with it, absolute paths do not
     return Section(anchor=f"{stem}-can", title=f"CAN trace {stem}", rows=[], images=images,
-                   trace=groups, notes=notes, description=f"trace: {trace}")
+                   trace=groups, notes=notes,
+                   description=f"trace: {folder.name}/{trace.name} (in the results folder)")
 
 
 def can_sections(results: Sequence[Any], workdir: Path) -> list[Any]:

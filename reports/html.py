@@ -63,6 +63,7 @@ class Section:
     trace: list[tuple[str, list[tuple[str, str]]]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     description: str = ""
+    elapsed: float | None = None  # s of wall time the checks took (JUnit suite time), if timed
 
     @property
     def counts(self) -> dict[str, int]:

@@ -85,4 +85,7 @@ def test_report_section_shows_ids_decoded_frames_events_and_timing(tmp_path) -> 
     assert ids["0x100 SCMIL_AssistCommand (tx)"].startswith("110 frames, period 10 ms")
     assert any("theta=0.01" in v for _, v in groups["Frames decoded with the DBC"])
     assert "timeout" in sec.notes[0] and len(sec.images) == 2
+    # the trace is named relative to the results folder (the report travels with it)
+    assert sec.description.startswith(f"trace: {tmp_path.name}/can.blf")
+    assert str(tmp_path.parent) not in sec.description
     assert can_section(tmp_path / "nothing", run, tmp_path, "x") is None

@@ -9,6 +9,7 @@ import io
 import json
 from pathlib import Path
 
+import lxml.etree
 import lxml.html
 import numpy as np
 import pytest
@@ -62,6 +63,11 @@ def test_report_files_are_well_formed(report: tuple[int, str, Path]) -> None:
         raw = base64.b64decode(img.get("src").split(",", 1)[1], validate=True)
         assert raw.startswith(PNG_MAGIC)
     validate_junit(out / "validation.xml")
+    # each timed check family carries its wall time as the suite time (the plant and
+    # controller comparisons simulate FMUs: they cannot take 0 s)
+    suites = {el.get("name"): float(el.get("time"))
+              for el in lxml.etree.parse(str(out / "validation.xml")).getroot()}
+    assert suites["validate.plants"] > 0.0 and suites["validate.controller"] > 0.0
 
 
 # --- each check can fail ------------------------------------------------------------------

@@ -76,7 +76,8 @@ def run_checks(scenario: Path | None = DETERMINISM_SCENARIO, duration: float | N
         for title, fn in steps:
             t0 = time.perf_counter()
             sec = fn()
-            log(f"validate: {title}: {sec.status} ({time.perf_counter() - t0:.1f} s)")
+            sec.elapsed = time.perf_counter() - t0
+            log(f"validate: {title}: {sec.status} ({sec.elapsed:.1f} s)")
             sections.append(sec)
         if not paths:
             sections[1].rows.append(na_row("FMU-ALL", "FMUs built", "fmus.build could not build"))
@@ -91,7 +92,7 @@ def write_validation(sections: list[Section], out: Path) -> dict[str, Path]:
         Case(name=f"{r.id}: {r.text}", classname=f"scmil.validate.{s.anchor}", status=r.status,
              message=r.reason or f"measured {r.measured}, required {r.limit}",
              details=f"measured {r.measured}, required {r.limit}. {r.reason}".strip())
-        for r in s.rows]) for s in sections]
+        for r in s.rows], time=s.elapsed) for s in sections]
     summary = {"passed": all(s.status == "pass" for s in sections),
                "checks": [{"section": s.title, "id": r.id, "text": r.text, "status": r.status,
                            "measured": r.measured, "limit": r.limit, "reason": r.reason}
