@@ -474,7 +474,7 @@ def test_s1_paper_ay_judges_the_paper_band_on_every_determined_driver() -> None:
     from harness.sweep.spec import scenario_of
 
     spec = load_sweep("s1_paper_ay")
-    assert len(spec.runs) == 128
+    assert len(spec.runs) == 256
     for r in spec.runs[:8]:
         sc = scenario_of(r)
         assert "S1-AY" in sc.requirements
