@@ -116,6 +116,43 @@ def test_me_rk4_at_the_models_step_is_the_cs_fmu_bit_for_bit(variants: dict[str,
         assert np.array_equal(me, cs), key
 
 
+def _map_with(tmp_path: Path, extra: str) -> Path:
+    from harness.scenario.bundled import PORTMAP_DIR
+
+    text = (PORTMAP_DIR / "Vehicle.toml").read_text(encoding="utf-8")
+    assert 'model = "Vehicle"\n' in text
+    p = tmp_path / "vehicle_map.toml"
+    p.write_text(text.replace('model = "Vehicle"\n', f'model = "Vehicle"\n{extra}\n', 1),
+                 encoding="utf-8")
+    return p
+
+
+def test_the_port_map_chooses_interface_and_solver(variants: dict[str, Path],
+                                                   tmp_path: Path) -> None:
+    """``[fmu] solver / internal_step`` in the map reach the integrator (RK4 at the model's
+    0.5 ms is the CS build bit for bit, CVode is not); arguments win over the map; an interface
+    the FMU lacks is refused naming the map; bad values name the key."""
+    params = {"vx0": 20.0}
+    cs = _drive(open_fmu(variants["Vehicle"], parameters=params))
+    rk4 = _map_with(tmp_path, 'solver = "rk4"\ninternal_step = 0.0005')
+    unit = open_fmu(variants["VehicleME2"], portmap=rk4, parameters=params)
+    assert (unit.solver, unit.internal_step) == ("rk4", 0.0005)
+    assert np.array_equal(_drive(unit), cs)
+    euler = _drive(open_fmu(variants["VehicleME2"], portmap=rk4, parameters=params,
+                            solver="euler"))
+    assert not np.array_equal(euler, cs)
+    assert np.max(np.abs(euler[:, 1] - cs[:, 1])) < 1e-3  # the same car, another integrator
+    cs_only = _map_with(tmp_path, 'interface = "cs"')
+    with pytest.raises(FmuArchiveError, match="from the port map .*vehicle_map.toml"):
+        open_fmu(variants["VehicleME2"], portmap=cs_only)
+    for bad, what in (('solver = "dopri"', "solver must be one of"),
+                      ("tolerance = 2.0", "tolerance must be a number in"),
+                      ("internal_step = -1.0", "internal_step must be a number in"),
+                      ('colour = "red"', "unknown: colour")):
+        with pytest.raises(PortMapError, match=what):
+            open_fmu(variants["VehicleME2"], portmap=_map_with(tmp_path, bad))
+
+
 def test_me_cvode_against_an_independent_reference(variants: dict[str, Path]) -> None:
     # harness.validation.reference_models: the documented vehicle equations in Python, DOP853
     # at rtol 1e-11. CVode at rtol 1e-9 restarts only where the inputs switch (3 times); the
@@ -249,6 +286,22 @@ def test_each_foreign_car_variant_passes_every_requirement(variants, key, tmp_pa
         assert doc["passed"] and doc["error"] is None and doc["verdicts"], (key, stem)
         run = json.loads((tmp_path / stem / "run.json").read_text())
         assert run["fmus"]["Vehicle"]["path"] == str(variants[key])
+
+
+@pytest.mark.parametrize("isolate", [False, True])
+def test_scmil_run_imports_a_vehicle_as_its_port_map_says(variants, tmp_path, built_fmus,
+                                                          isolate: bool) -> None:
+    """End to end: the map's [fmu] solver reaches the run, in process and in a worker, and
+    run.json records how each FMU was imported."""
+    pm = _map_with(tmp_path, 'solver = "rk4"\ninternal_step = 0.0005')
+    rc = _run(tmp_path / "out", ["lane_keep_curve"], "--fmu", f"Vehicle={variants['VehicleME2']}",
+              "--portmap", f"Vehicle={pm}", "--isolate" if isolate else "--no-isolate")
+    assert rc == 0
+    fmus = json.loads((tmp_path / "out" / "lane_keep_curve" / "run.json").read_text())["fmus"]
+    assert fmus["Vehicle"]["isolated"] is isolate
+    assert (fmus["Vehicle"]["interface"], fmus["Vehicle"]["solver"],
+            fmus["Vehicle"]["internal_step"]) == ("me", "rk4", 0.0005)
+    assert fmus["Steering"]["interface"] == "cs"
 
 
 def test_s1_with_fmi3_fmus_gives_the_fmi2_series(variants, tmp_path, built_fmus) -> None:

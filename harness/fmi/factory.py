@@ -9,8 +9,11 @@ FMI 2.0 / 3.0 Model Exch.  :class:`harness.fmi.me_unit.MeUnit` (integrated by th
 =========================  ===================================================
 
 Co-simulation is preferred when an FMU has both interfaces; ``interface="me"`` asks for Model
-Exchange. The archive is checked (:func:`~harness.fmi.fmu_unit.check_archive`) before anything
-is loaded, so a bad file is an :class:`~harness.fmi.fmu_unit.FmuArchiveError` naming it.
+Exchange. The port map written for an FMU may carry these choices (``[fmu] interface, solver,
+tolerance, internal_step``, :mod:`harness.fmi.portmap`), so ``scmil run --fmu M=x.fmu --portmap
+M=x.toml`` imports it the way its map says; arguments given here win over the map. The archive
+is checked (:func:`~harness.fmi.fmu_unit.check_archive`) before anything is loaded, so a bad
+file is an :class:`~harness.fmi.fmu_unit.FmuArchiveError` naming it.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from harness.fmi.fmu_unit import FmuArchiveError, FmuUnit, check_archive
-from harness.fmi.portmap import PortMap
+from harness.fmi.portmap import PortMap, load_portmap
 
 INTERFACES = ("cs", "me")
 
@@ -33,8 +36,8 @@ def open_fmu(
     logging_on: bool = False,
     *,
     interface: str | None = None,
-    solver: str = "cvode",
-    tolerance: float = 1e-6,
+    solver: str | None = None,
+    tolerance: float | None = None,
     internal_step: float | None = None,
 ) -> FmuUnit:
     """The unit for the FMU at ``path`` (arguments as :class:`FmuUnit`'s).
@@ -42,11 +45,26 @@ def open_fmu(
     ``interface``: ``None`` (co-simulation if the FMU has it, else Model Exchange), ``"cs"`` or
     ``"me"``. Model Exchange only: ``solver`` (``"cvode"``: CVode BDF with relative tolerance
     ``tolerance``; ``"rk4"`` / ``"euler"``: fixed step of at most ``internal_step`` s, default
-    one sub-step per communication step), see :class:`harness.fmi.me_unit.MeUnit`.
+    one sub-step per communication step), see :class:`harness.fmi.me_unit.MeUnit`. Any of these
+    left ``None`` is taken from the port map's ``[fmu]`` table, else the default.
     """
+    if portmap is not None and not isinstance(portmap, PortMap):
+        portmap = load_portmap(portmap)
+    opts = portmap.import_options if portmap is not None else {}
+    interface = interface if interface is not None else opts.get("interface")
+    solver = solver if solver is not None else opts.get("solver", "cvode")
+    tolerance = tolerance if tolerance is not None else opts.get("tolerance", 1e-6)
+    if internal_step is None:
+        internal_step = opts.get("internal_step")
     if interface is not None and interface not in INTERFACES:
         raise FmuArchiveError(f"{path}: interface must be 'cs' or 'me', got {interface!r}")
-    info = check_archive(path, interface)
+    try:
+        info = check_archive(path, interface)
+    except FmuArchiveError as exc:
+        if "interface" in opts and exc.where is not None and interface == opts["interface"]:
+            raise FmuArchiveError(f"{exc.what} (interface = {interface!r} from the port map "
+                                  f"{portmap.where})", where=exc.where) from exc
+        raise
     common = dict(name=name, portmap=portmap, parameters=parameters, step_size=step_size,
                   logging_on=logging_on)
     if info.interface == "me":

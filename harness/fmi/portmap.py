@@ -4,6 +4,10 @@ A port map is a small TOML file per FMU (the project's own are in ``harness/scen
 
     [fmu]
     model = "Vehicle"                 # optional: the modelName it is written for (checked)
+    interface = "me"                  # optional: "cs" or "me" (an FMU with both: CS by default)
+    solver = "cvode"                  # optional, Model Exchange: "cvode", "rk4" or "euler"
+    tolerance = 1e-6                  # optional, CVode's relative tolerance
+    internal_step = 0.0005            # optional, fixed-step solvers' largest sub-step (s)
 
     [inputs]                          # canonical name -> FMU input
     delta = { variable = "delta", unit = "rad" }
@@ -109,6 +113,9 @@ class PortMap:
     model: str | None = None
     source: Path | None = None
     initial: InitialSection | None = None
+    #: how to import the FMU (``[fmu]`` interface / solver / tolerance / internal_step): the
+    #: choices travel with the map written for it; explicit arguments of ``open_fmu`` win
+    import_options: dict[str, Any] = field(default_factory=dict)
 
     @property
     def where(self) -> str:
@@ -173,11 +180,14 @@ def load_portmap(path: str | Path) -> PortMap:
             "(allowed: fmu, inputs, outputs, parameters, initial)"
         )
     fmu = data.get("fmu", {})
-    if not isinstance(fmu, dict) or set(fmu) - {"model"}:
-        raise PortMapError(f"{src}: [fmu] must be a table with only 'model'")
+    if not isinstance(fmu, dict) or set(fmu) - _FMU_KEYS:
+        extra = sorted(set(fmu) - _FMU_KEYS) if isinstance(fmu, dict) else []
+        raise PortMapError(f"{src}: [fmu] must be a table of {', '.join(sorted(_FMU_KEYS))}"
+                           + (f" (unknown: {', '.join(extra)})" if extra else ""))
     model = fmu.get("model")
     if model is not None and not isinstance(model, str):
         raise PortMapError(f"{src}: [fmu] model must be a string, got {model!r}")
+    options = _import_options(fmu, src)
     sections = {}
     for section in ("inputs", "outputs"):
         table = data.get(section, {})
@@ -190,7 +200,31 @@ def load_portmap(path: str | Path) -> PortMap:
     if not isinstance(params, dict) or not all(isinstance(v, str) for v in params.values()):
         raise PortMapError(f"{src}: [parameters] must map names to FMU variable names (strings)")
     initial = _initial(data["initial"], src) if "initial" in data else None
-    return PortMap(sections["inputs"], sections["outputs"], dict(params), model, path, initial)
+    return PortMap(sections["inputs"], sections["outputs"], dict(params), model, path, initial,
+                   options)
+
+
+_FMU_KEYS = {"model", "interface", "solver", "tolerance", "internal_step"}
+_CHOICES = {"interface": ("cs", "me"), "solver": ("cvode", "rk4", "euler")}
+
+
+def _import_options(fmu: dict[str, Any], src: str) -> dict[str, Any]:
+    """``[fmu]`` interface / solver / tolerance / internal_step, checked."""
+    out: dict[str, Any] = {}
+    for key, allowed in _CHOICES.items():
+        if key in fmu:
+            if fmu[key] not in allowed:
+                raise PortMapError(f"{src}: [fmu] {key} must be one of "
+                                   f"{', '.join(map(repr, allowed))}, got {fmu[key]!r}")
+            out[key] = fmu[key]
+    for key, (lo, hi) in {"tolerance": (0.0, 1.0), "internal_step": (0.0, math.inf)}.items():
+        if key in fmu:
+            v = fmu[key]
+            if isinstance(v, bool) or not isinstance(v, int | float) or not lo < v < hi:
+                raise PortMapError(f"{src}: [fmu] {key} must be a number in ({lo:g}, {hi:g}), "
+                                   f"got {v!r}")
+            out[key] = float(v)
+    return out
 
 
 def _initial(raw: Any, src: str) -> InitialSection:

@@ -201,6 +201,15 @@ def _check_ports(con: Sequence[tuple[str, str]], fmus: Mapping[str, Any],
                                where=where)
 
 
+def _import_record(unit: Any) -> dict[str, Any]:
+    """How the FMU was imported (run.json): its interface and, for Model Exchange, the solver."""
+    u = getattr(unit, "meta", unit)  # an out-of-process unit keeps its in-process twin here
+    if not hasattr(u, "solver"):
+        return {"interface": "cs"}
+    return {"interface": "me", "solver": u.solver, "tolerance": u.tolerance,
+            "internal_step": u.internal_step}
+
+
 def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
                  portmaps: Mapping[str, Path] | None = None,
                  wheel_side_damping: bool = False, placement: Placement | None = None,
@@ -353,7 +362,7 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
                         ("SharedController", controller)):
         p = Path(fmu_paths[model])
         fmus_info[model] = {"path": repo_relative(p), "sha256": _sha256(p), "guid": unit.guid,
-                            "isolated": isolated[model]}
+                            "isolated": isolated[model], **_import_record(unit)}
     if plan.pose_own:
         fmus_info["Vehicle"]["initial"] = {"pose": "own (rigid transform onto the scenario's)",
                                            "preroll_s": plan.preroll_time if plan.preroll
