@@ -233,4 +233,6 @@ def test_signal_stops_scmil_simulate_with_partial_results(plant_fmus, tmp_path: 
     assert "stopped: interrupted by SIGINT at t = " in err
     rows = (out / "timeseries.csv").read_text().splitlines()
     assert rows[0].startswith("time,") and 1 < len(rows) < 60_002
+    run = json.loads((out / "run.json").read_text())  # the record says the run was cut short
+    assert run["completed"] is False and run["interrupted"] is True and "SIGINT" in run["error"]
     assert not (out / LOCK_NAME).exists()

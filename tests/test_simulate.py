@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +43,16 @@ def test_demo_profile_writes_timeseries_and_plot(tmp_path, fmu_args, capsys):
     assert d["T_driver"][1500] == pytest.approx(2.0) and d["theta"][-1] > 0.05
     assert (tmp_path / "timeseries.png").stat().st_size > 1000
     assert "wrote" in capsys.readouterr().out
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["command"] == "simulate" and run["completed"] is True and run["error"] is None
+    assert run["duration"] == 2.0 and run["base_step"] == 0.001
+    assert run["profile"]["sha256"] == hashlib.sha256(
+        (PROFILE_DIR / "steer_step.csv").read_bytes()).hexdigest()
+    for unit, arg in (("vehicle", "--vehicle"), ("steering", "--steering")):
+        fmu = Path(fmu_args[fmu_args.index(arg) + 1])
+        assert run["fmus"][unit]["sha256"] == hashlib.sha256(fmu.read_bytes()).hexdigest()
+        assert run["fmus"][unit]["interface"] == "cs"
+    assert run["versions"]["fmpy"] and "commit" in run["git"]
 
 
 def test_parameters_and_record_interval(tmp_path, fmu_args):
@@ -125,6 +137,9 @@ def test_failed_run_writes_partial_results(tmp_path, fmu_args, capsys):
         and "Fx = -30150" in err
         and "outside the allowed range" in err
     )
+    run = json.loads((tmp_path / "run.json").read_text())  # kept, and says it did not finish
+    assert run["completed"] is False and "outside the allowed range" in run["error"]
+    assert run["interrupted"] is False
     d = _read(tmp_path / "timeseries.csv")
     # refused when set at t = 0.567 s (phase 1): rows 0 .. 0.566 s are kept
     assert d["time"][-1] == pytest.approx(0.566) and len(d["time"]) == 567

@@ -5,7 +5,9 @@ The system is ``profile`` (a :class:`~harness.world.profile_unit.ProfileUnit`) -
 ``vehicle.Fyf -> steering.Fyf``. Every profile column must name an input of exactly one of the
 two FMUs; inputs without a column keep their start values (``Fx`` = 0: coasting). Profiles are
 interpolated linearly between breakpoints (``--hold`` for zero-order hold). Results:
-``DIR/timeseries.csv`` (``time`` + every output, canonical names) and ``DIR/timeseries.png``.
+``DIR/timeseries.csv`` (``time`` + every output, canonical names), ``DIR/timeseries.png`` and
+``DIR/run.json`` (profile and FMUs with their hashes, parameters, steps, tool versions, git,
+``completed`` / ``error``: written for a failed or interrupted run too).
 
 Example: ``scmil simulate harness/scenario/profiles/steer_step.csv --duration 5 --out results/demo``
 """
@@ -13,10 +15,12 @@ Example: ``scmil simulate harness/scenario/profiles/steer_step.csv --duration 5 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from harness.cosim.interrupt import STOP, RunInterrupted
 from harness.cosim.master import Master, SimulationError
@@ -24,8 +28,9 @@ from harness.cosim.recorder import Recorder
 from harness.cosim.system import ConfigError, System
 from harness.fmi.fmu_unit import FmuArchiveError, check_archive
 from harness.inputs import check_file, check_size, number
-from harness.outputs import OutputLock, atomic_path, prepare_out_dir
+from harness.outputs import OutputLock, atomic_path, atomic_write_text, prepare_out_dir
 from harness.scenario.open_loop import open_loop_system
+from harness.scenario.runner import fmu_record, provenance, repo_relative, sha256_file
 from harness.world.profile_unit import ProfileUnit
 
 #: limits of the options (documented in docs/architecture.md, "Errors")
@@ -150,12 +155,29 @@ def main(argv: list[str] | None = None) -> int:
         check_size(n // k + 1, n_signals + 1, "--record",
                    f"recording {duration:g} s every {record:g} s", ConfigError,
                    "give a larger --record or a shorter --duration")
+        run = {"command": "simulate",
+               "profile": {"path": repo_relative(args.profile),
+                           "sha256": sha256_file(Path(args.profile)),
+                           "interp": "hold" if args.hold else "linear"},
+               "fmus": {"vehicle": fmu_record(vehicle, system.units["vehicle"], False),
+                        "steering": fmu_record(steering, system.units["steering"], False)},
+               "portmaps": {u: repo_relative(p) for u, p in maps.items()},
+               "parameters": params, "duration": duration, "base_step": step,
+               "record_step": record}
         return _simulate(args, system, duration, n, None if args.record is None else record,
-                         out)
+                         out, run)
+
+
+def _write_run(out: Path, run: dict[str, Any], wall: float, failure: Exception | None) -> None:
+    """run.json: what ran, with what, and whether it finished (also after a failure)."""
+    doc = {**run, **provenance(), "wall_time_s": wall, "completed": failure is None,
+           "error": None if failure is None else str(failure),
+           "interrupted": isinstance(failure, RunInterrupted)}
+    atomic_write_text(out / "run.json", json.dumps(doc, indent=2) + "\n")
 
 
 def _simulate(args: argparse.Namespace, system: System, duration: float, n: int,
-              record: float | None, out: Path) -> int:
+              record: float | None, out: Path, run: dict[str, Any]) -> int:
     bar = None
     if not args.quiet:
         from tqdm import tqdm
@@ -184,6 +206,7 @@ def _simulate(args: argparse.Namespace, system: System, duration: float, n: int,
             with atomic_path(out / "timeseries.csv") as tmp:
                 rec.to_csv(tmp)
             csv_path = out / "timeseries.csv"
+        _write_run(out, run, wall, failure)
     if failure is not None:
         what = "stopped" if isinstance(failure, RunInterrupted) else "simulation failed"
         print(f"scmil simulate: {what}: {failure}", file=sys.stderr)

@@ -112,6 +112,7 @@ def project_built(path: Path) -> bool:
 
 
 def _sha256(path: Path) -> str:
+    """SHA-256 of a file's bytes (hex): what run.json records of every input file."""
     h = hashlib.sha256()
     with path.open("rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
@@ -199,6 +200,25 @@ def _check_ports(con: Sequence[tuple[str, str]], fmus: Mapping[str, Any],
                                f"closed loop connects for {model}; add it under "
                                f"[{'outputs' if missing[0].startswith('output') else 'inputs'}]",
                                where=where)
+
+
+sha256_file = _sha256
+
+
+def fmu_record(path: str | Path, unit: Any, isolated: bool) -> dict[str, Any]:
+    """What run.json says of one FMU: file, hash, GUID, process, how it was imported."""
+    p = Path(path)
+    return {"path": repo_relative(p), "sha256": _sha256(p), "guid": getattr(unit, "guid", None),
+            "isolated": isolated, **_import_record(unit)}
+
+
+def provenance() -> dict[str, Any]:
+    """Tool versions, platform, date and git state for run.json (every command that writes one)."""
+    return {"versions": _versions(),
+            "platform": {"system": platform.platform(), "python": sys.version.split()[0],
+                         "machine": platform.machine()},
+            "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+            "git": _git()}
 
 
 def _import_record(unit: Any) -> dict[str, Any]:
@@ -360,9 +380,7 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     fmus_info = {}
     for model, unit in (("Vehicle", vehicle), ("Steering", steering),
                         ("SharedController", controller)):
-        p = Path(fmu_paths[model])
-        fmus_info[model] = {"path": repo_relative(p), "sha256": _sha256(p), "guid": unit.guid,
-                            "isolated": isolated[model], **_import_record(unit)}
+        fmus_info[model] = fmu_record(fmu_paths[model], unit, isolated[model])
     if plan.pose_own:
         fmus_info["Vehicle"]["initial"] = {"pose": "own (rigid transform onto the scenario's)",
                                            "preroll_s": plan.preroll_time if plan.preroll
@@ -548,11 +566,7 @@ def write_results(sc: Scenario, out: Path, series: Mapping[str, Any], built: Bui
         "link": built.link or "direct (controller and steering wheel connected in the harness)",
         "parameters": built.parameters,
         "driver": {k: v for k, v in vars(sc.driver).items() if k != "events"},
-        "versions": _versions(),
-        "platform": {"system": platform.platform(), "python": sys.version.split()[0],
-                     "machine": platform.machine()},
-        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        "git": _git(),
+        **provenance(),
         "wall_time_s": wall,
         "judging": {"metrics_window": sc.metrics_window, "settle_time": sc.settle_time,
                     "lane_width": sc.lane_width},
