@@ -143,3 +143,22 @@ def test_failed_run_writes_partial_results(tmp_path, fmu_args, capsys):
     d = _read(tmp_path / "timeseries.csv")
     # refused when set at t = 0.567 s (phase 1): rows 0 .. 0.566 s are kept
     assert d["time"][-1] == pytest.approx(0.566) and len(d["time"]) == 567
+
+
+def test_isolated_fmus_give_the_same_series_and_leave_no_worker(tmp_path, fmu_args):
+    """--isolate runs both FMUs in worker processes: the same numbers as in process (the FMI
+    calls are the same), run.json says where they ran, and the workers are gone afterwards."""
+    import psutil
+
+    base = [str(PROFILE_DIR / "steer_step.csv"), "--duration", "1", "--no-plot", *fmu_args]
+    assert sim.main([*base, "--no-isolate", "--out", str(tmp_path / "in")]) == 0
+    before = {p.pid for p in psutil.Process().children(recursive=True)}
+    assert sim.main([*base, "--isolate", "--out", str(tmp_path / "out")]) == 0
+    after = {p.pid for p in psutil.Process().children(recursive=True)}
+    assert after <= before  # every worker this run started has ended
+    a, b = (tmp_path / "in" / "timeseries.csv").read_text(), (tmp_path / "out" /
+                                                             "timeseries.csv").read_text()
+    assert a == b and len(a.splitlines()) == 1002
+    for d, iso in (("in", False), ("out", True)):
+        run = json.loads((tmp_path / d / "run.json").read_text())
+        assert [run["fmus"][u]["isolated"] for u in ("vehicle", "steering")] == [iso, iso]

@@ -17,11 +17,11 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from harness.commands.placement import add_placement_arguments, check_fmu_timeout
 from harness.cosim.interrupt import STOP
 from harness.cosim.system import ConfigError
 from harness.errors import UserError, cli_message
 from harness.fmi.fmu_unit import check_archive
-from harness.fmi.isolated import DEFAULT_TIMEOUT, INIT_TIMEOUT
 from harness.fmi.portmap import load_portmap
 from harness.inputs import check_file
 from harness.outputs import OutputError, OutputLock, plain_name, prepare_out_dir
@@ -88,16 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--can-link", action="store_true",
                     help="route wheel angle/rate/driver torque and the assist command through a "
                          "virtual CAN bus (DBC frames with counter + CRC, frame supervision)")
-    # -- FMU placement (issue 9): out-of-process FMUs ------------------------------------------
-    iso = ap.add_mutually_exclusive_group()
-    iso.add_argument("--isolate", dest="isolate", action="store_true", default=None,
-                     help="run every FMU in its own worker process (default: only FMUs not "
-                          "built by this project)")
-    iso.add_argument("--no-isolate", dest="isolate", action="store_false",
-                     help="run every FMU in this process (fastest; a crash ends scmil)")
-    ap.add_argument("--fmu-timeout", type=float, default=DEFAULT_TIMEOUT, metavar="S",
-                    help="watchdog per call of an out-of-process FMU (default "
-                         f"{DEFAULT_TIMEOUT:g} s; initialization: at least {INIT_TIMEOUT:g} s)")
+    add_placement_arguments(ap)  # out-of-process FMUs (issue 9)
     # --- HiL (harness/hil): options and their checks ---
     ap.add_argument("--hil", action="store_true",
                     help="hardware in the loop: the loop paced to the wall clock, the steering "
@@ -115,9 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         args.hil_config = load_hil_config(args.bus)  # a bad file: scmil: error: ..., exit 2
     # --- end HiL ---
     # every input and the output folder are checked before any work
-    if not (args.fmu_timeout > 0 and math.isfinite(args.fmu_timeout)):
-        raise ConfigError(f"{args.fmu_timeout}: must be a positive number of seconds",
-                          where="--fmu-timeout")
+    check_fmu_timeout(args)
     fmu_over = _model_paths(args.fmu, "--fmu")
     for path in fmu_over.values():
         check_archive(path)  # a zip with a modelDescription; its fit when the system is built

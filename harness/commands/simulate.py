@@ -22,11 +22,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+from harness.commands.placement import add_placement_arguments, check_fmu_timeout
 from harness.cosim.interrupt import STOP, RunInterrupted
 from harness.cosim.master import Master, SimulationError
 from harness.cosim.recorder import Recorder
 from harness.cosim.system import ConfigError, System
 from harness.fmi.fmu_unit import FmuArchiveError, check_archive
+from harness.fmi.isolated import IsolatedUnit
 from harness.inputs import check_file, check_size, number
 from harness.outputs import OutputLock, atomic_path, atomic_write_text, prepare_out_dir
 from harness.scenario.open_loop import open_loop_system
@@ -100,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
         metavar="UNIT.NAME=VALUE",
         help="FMU parameter, e.g. vehicle.m=1600 (repeatable)",
     )
+    add_placement_arguments(ap)
     ap.add_argument("--hold", action="store_true", help="hold profile values (no interpolation)")
     ap.add_argument("--out", type=Path, default=Path("results/simulate"), help="output folder")
     ap.add_argument("--no-plot", action="store_true")
@@ -117,6 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         if path is not None:
             check_archive(check_file(path, "FMU", FmuArchiveError, max_bytes=2**31))
     params = _parse_params(args.param)
+    timeout = check_fmu_timeout(args)
     profile = ProfileUnit.from_csv(args.profile, interp="hold" if args.hold else "linear")
     step = number(args.step, "--step", ConfigError, lo=MIN_STEP, hi=1.0, unit="s")
     if args.duration is None and profile._t[-1] <= 0.0:
@@ -150,7 +154,8 @@ def main(argv: list[str] | None = None) -> int:
         vehicle = args.vehicle or built["Vehicle"]
         steering = args.steering or built["Steering"]
         system = open_loop_system(vehicle, steering, profile, maps.get("vehicle"),
-                                  maps.get("steering"), params, step)
+                                  maps.get("steering"), params, step, isolate=args.isolate,
+                                  timeout=timeout)
         n_signals = sum(len(u.outputs) for u in system.units.values())
         check_size(n // k + 1, n_signals + 1, "--record",
                    f"recording {duration:g} s every {record:g} s", ConfigError,
@@ -159,8 +164,9 @@ def main(argv: list[str] | None = None) -> int:
                "profile": {"path": repo_relative(args.profile),
                            "sha256": sha256_file(Path(args.profile)),
                            "interp": "hold" if args.hold else "linear"},
-               "fmus": {"vehicle": fmu_record(vehicle, system.units["vehicle"], False),
-                        "steering": fmu_record(steering, system.units["steering"], False)},
+               "fmus": {u: fmu_record(p, system.units[u],
+                                      isinstance(system.units[u], IsolatedUnit))
+                        for u, p in (("vehicle", vehicle), ("steering", steering))},
                "portmaps": {u: repo_relative(p) for u, p in maps.items()},
                "parameters": params, "duration": duration, "base_step": step,
                "record_step": record}

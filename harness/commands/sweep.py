@@ -16,15 +16,14 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import math
 import signal
 import sys
 from collections.abc import Mapping
 from pathlib import Path
 
+from harness.commands.placement import add_placement_arguments, check_fmu_timeout
 from harness.commands.run import _model_paths
 from harness.cosim.system import ConfigError
-from harness.fmi.isolated import DEFAULT_TIMEOUT
 from harness.scenario.runner import FMU_MODELS, project_built
 from harness.sweep.execute import KEEP_SERIES, run_sweep
 from harness.sweep.spec import check_fmu_parameters, load_sweep
@@ -62,20 +61,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("--fmu", action="append", default=[], metavar="MODEL=PATH",
                     help=f"use this FMU for MODEL ({', '.join(FMU_MODELS)}); repeatable")
-    iso = ap.add_mutually_exclusive_group()
-    iso.add_argument("--isolate", dest="isolate", action="store_true", default=None,
-                     help="run every FMU in its own process on the worker (default: only FMUs "
-                          "not built by this project; those are not reused between runs)")
-    iso.add_argument("--no-isolate", dest="isolate", action="store_false",
-                     help="every FMU in the worker process (a crash kills the worker: the run "
-                          "is retried once, then recorded as crashed)")
-    ap.add_argument("--fmu-timeout", type=float, default=DEFAULT_TIMEOUT, metavar="S",
-                    help=f"watchdog per call of an out-of-process FMU (default "
-                         f"{DEFAULT_TIMEOUT:g} s)")
+    add_placement_arguments(
+        ap, "run every FMU in its own process on the worker (default: only FMUs not built by "
+            "this project; those are not reused between runs)",
+        "every FMU in the worker process (a crash kills the worker: the run is retried once, "
+        "then recorded as crashed)")
     args = ap.parse_args(argv)
-    if not (args.fmu_timeout > 0 and math.isfinite(args.fmu_timeout)):
-        raise ConfigError(f"{args.fmu_timeout}: must be a positive number of seconds",
-                          where="--fmu-timeout")
+    check_fmu_timeout(args)
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers {args.workers}: must be >= 1")
     if args.workers is not None and args.scheduler:

@@ -7,8 +7,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from harness.cosim.system import ConfigError, System
-from harness.fmi.factory import open_fmu
 from harness.fmi.fmu_unit import check_archive
+from harness.fmi.isolated import DEFAULT_TIMEOUT, open_unit
 from harness.scenario.bundled import default_portmap
 from harness.world.profile_unit import ProfileUnit
 
@@ -22,13 +22,19 @@ def open_loop_system(
     parameters: Mapping[str, Mapping[str, float]] | None = None,
     base_step: float = 1e-3,
     steps: Mapping[str, float] | None = None,
+    isolate: bool | None = False,
+    timeout: float = DEFAULT_TIMEOUT,
 ) -> System:
     """Vehicle + steering FMUs coupled, inputs from ``profile``; units named as below.
 
     ``parameters`` maps unit name ('vehicle' / 'steering') to FMU parameter values. Port maps
     default to the committed ones of the project's FMUs (``harness/scenario/portmaps/<model>.toml``)
-    when the FMU's model has one, else the identity map.
+    when the FMU's model has one, else the identity map. ``isolate``: each FMU in its own
+    worker process (True), in this one (False), or out of process exactly when it was not built
+    by this project (None, as ``scmil run``); ``timeout``: their per-call watchdog (s).
     """
+    from harness.scenario.runner import project_built
+
     parameters = parameters or {}
     unknown = set(parameters) - {"vehicle", "steering"}
     if unknown:
@@ -40,7 +46,9 @@ def open_loop_system(
     ):
         if pm is None:
             pm = default_portmap(check_archive(path).model_description.modelName)
-        units.append(open_fmu(path, name=name, portmap=pm, parameters=parameters.get(name)))
+        iso = not project_built(Path(path)) if isolate is None else isolate
+        units.append(open_unit(path, name=name, portmap=pm, parameters=parameters.get(name),
+                               isolate=iso, timeout=timeout))
     veh, ste = units
     conns = [("steering.delta", "vehicle.delta"), ("vehicle.Fyf", "steering.Fyf")]
     if profile is not None:
