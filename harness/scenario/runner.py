@@ -120,6 +120,9 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+sha256_file = _sha256  # the public name other commands use
+
+
 def _fmu_start(md: Any, name: str) -> float:
     for v in md.modelVariables:
         if v.name == name:
@@ -200,9 +203,6 @@ def _check_ports(con: Sequence[tuple[str, str]], fmus: Mapping[str, Any],
                                f"closed loop connects for {model}; add it under "
                                f"[{'outputs' if missing[0].startswith('output') else 'inputs'}]",
                                where=where)
-
-
-sha256_file = _sha256
 
 
 def fmu_record(path: str | Path, unit: Any, isolated: bool) -> dict[str, Any]:
