@@ -3,7 +3,8 @@
 Every loader of the project (scenario, port map, profile CSV, requirement catalogue, tolerance
 file, baselines, results folder, CAN configuration, CLI options) reads its file through
 :func:`read_text` / :func:`read_toml` / :func:`read_json` and checks its values with
-:func:`number`, :func:`table`, :func:`pair`, :func:`check_size` and :func:`finite_signals`.
+:func:`number`, :func:`table`, :func:`pair`, :func:`check_size` and :func:`finite_signals`
+(:func:`sha256_file` is the one file hash the records name their inputs by).
 So a missing file, a folder, a device or FIFO, a file too big to be what it claims, a Latin-1 or
 binary file, a TOML or JSON syntax error (with its line), a wrong shape or type, a non-finite
 number and a size beyond its stated limit all give the same kind of message,
@@ -25,6 +26,7 @@ Limits (documented in docs/architecture.md, "Errors"):
 from __future__ import annotations
 
 import difflib
+import hashlib
 import json
 import math
 import os
@@ -231,3 +233,13 @@ def finite_signals(series: Mapping[str, Any], where: str, error: ErrorType = Use
             raise error(f"signal {name!r} is {y[k]} at t = {t[k]:.6g} s (first of "
                         f"{int(bad.sum())} non-finite sample(s)); a run with non-finite values "
                         "cannot pass", where=where)
+
+
+def sha256_file(path: str | Path) -> str:
+    """SHA-256 of a file's bytes (hex), read in 1 MiB chunks: what run.json, the report and the
+    sweep record of every input and FMU file."""
+    h = hashlib.sha256()
+    with Path(path).open("rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()

@@ -6,7 +6,6 @@ Links are relative to the report's folder so the folder can be moved or archived
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import xml.etree.ElementTree as ET
@@ -14,18 +13,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from harness.errors import UserError
+from harness.inputs import sha256_file
 
 
 class EvidenceError(UserError):
     """An evidence file given to the report is missing or malformed."""
-
-
-def sha256_file(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with Path(path).open("rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def rel_link(path: str | Path, start: str | Path) -> str:

@@ -26,6 +26,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from harness.inputs import sha256_file
 from harness.outputs import atomic_path, atomic_write_text, prepare_out_dir
 from reports import reproduction
 from reports.can_trace import can_sections
@@ -34,7 +35,6 @@ from reports.evidence import (
     load_regression,
     load_validation,
     rel_link,
-    sha256_file,
     shown_path,
 )
 from reports.html import flatten, write_html

@@ -29,10 +29,10 @@ from harness.cosim.recorder import Recorder
 from harness.cosim.system import ConfigError, System
 from harness.fmi.fmu_unit import FmuArchiveError, check_archive
 from harness.fmi.isolated import IsolatedUnit
-from harness.inputs import check_file, check_size, number
+from harness.inputs import check_file, check_size, number, sha256_file
 from harness.outputs import OutputLock, atomic_path, atomic_write_text, prepare_out_dir
 from harness.scenario.open_loop import open_loop_system
-from harness.scenario.runner import fmu_record, provenance, repo_relative, sha256_file
+from harness.scenario.runner import fmu_record, provenance, repo_relative
 from harness.world.profile_unit import ProfileUnit
 
 #: limits of the options (documented in docs/architecture.md, "Errors")

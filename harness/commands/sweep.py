@@ -15,7 +15,6 @@ for a bad sweep file or command line, 130 when interrupted (143 on SIGTERM; what
 from __future__ import annotations
 
 import argparse
-import hashlib
 import signal
 import sys
 from collections.abc import Mapping
@@ -24,13 +23,10 @@ from pathlib import Path
 from harness.commands.placement import add_placement_arguments, check_fmu_timeout
 from harness.commands.run import _model_paths
 from harness.cosim.system import ConfigError
+from harness.inputs import sha256_file
 from harness.scenario.runner import FMU_MODELS, project_built
 from harness.sweep.execute import KEEP_SERIES, run_sweep
 from harness.sweep.spec import check_fmu_parameters, load_sweep
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def fmus_for_sweep(overrides: Mapping[str, Path]) -> tuple[dict[str, Path], dict[str, str]]:
@@ -40,7 +36,7 @@ def fmus_for_sweep(overrides: Mapping[str, Path]) -> tuple[dict[str, Path], dict
 
     own = [m for m in FMU_MODELS if m not in overrides]
     paths = {**(ensure_built(own) if own else {}), **overrides}
-    return paths, {m: _sha256(p) for m, p in paths.items()}
+    return paths, {m: sha256_file(p) for m, p in paths.items()}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -20,7 +20,6 @@ and ``figure4.png``. The command is :mod:`harness.commands.run`.
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
 import json
 import math
 import platform
@@ -36,7 +35,7 @@ from typing import Any
 
 from harness.cosim.system import ConfigError, System
 from harness.fmi.isolated import DEFAULT_TIMEOUT
-from harness.inputs import check_size
+from harness.inputs import check_size, sha256_file
 from harness.outputs import atomic_path, atomic_write_text
 from harness.scenario import Scenario, ScenarioError
 from harness.world.driver import DriverUnit
@@ -108,19 +107,7 @@ def project_built(path: Path) -> bool:
 
     name = Path(path).name
     own = [p for p in (DEFAULT_OUT / name, *DEFAULT_OUT.glob(f"*/{name}")) if p.is_file()]
-    return bool(own) and _sha256(Path(path)) in {_sha256(p) for p in own}
-
-
-def _sha256(path: Path) -> str:
-    """SHA-256 of a file's bytes (hex): what run.json records of every input file."""
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-sha256_file = _sha256  # the public name other commands use
+    return bool(own) and sha256_file(Path(path)) in {sha256_file(p) for p in own}
 
 
 def _fmu_start(md: Any, name: str) -> float:
@@ -208,7 +195,7 @@ def _check_ports(con: Sequence[tuple[str, str]], fmus: Mapping[str, Any],
 def fmu_record(path: str | Path, unit: Any, isolated: bool) -> dict[str, Any]:
     """What run.json says of one FMU: file, hash, GUID, process, how it was imported."""
     p = Path(path)
-    return {"path": repo_relative(p), "sha256": _sha256(p), "guid": getattr(unit, "guid", None),
+    return {"path": repo_relative(p), "sha256": sha256_file(p), "guid": getattr(unit, "guid", None),
             "isolated": isolated, **_import_record(unit)}
 
 
@@ -557,7 +544,7 @@ def write_results(sc: Scenario, out: Path, series: Mapping[str, Any], built: Bui
            "verdicts": [v.to_dict() for v in verdicts], "passed": passed, "error": error}
     atomic_write_text(out / "metrics.json", json.dumps(doc, indent=2) + "\n")
     run = {
-        "scenario": {"path": repo_relative(sc.path), "sha256": _sha256(sc.path),
+        "scenario": {"path": repo_relative(sc.path), "sha256": sha256_file(sc.path),
                      "name": sc.name, "description": sc.description,
                      "baseline_for": sc.baseline_for, "duration": sc.duration,
                      "base_step": sc.base_step, "rates": dict(sc.rates),

@@ -11,7 +11,8 @@ from reports.html import Row, Section
 
 
 def check_provenance(paths: Mapping[str, Path]) -> Section:
-    from harness.scenario.runner import _git, _sha256, repo_relative
+    from harness.inputs import sha256_file
+    from harness.scenario.runner import _git, repo_relative
 
     git = _git()
     commit = git.get("commit")
@@ -28,7 +29,7 @@ def check_provenance(paths: Mapping[str, Path]) -> Section:
              ("git dirty (uncommitted changes)", {True: "yes", False: "no"}.get(dirty,
                                                                                  "unknown"))]
     for name, p in paths.items():
-        trace += [(f"{name}.fmu", repo_relative(p)), (f"{name}.fmu SHA-256", _sha256(Path(p)))]
+        trace += [(f"{name}.fmu", repo_relative(p)), (f"{name}.fmu SHA-256", sha256_file(p))]
     return Section(anchor="provenance", title="Provenance", rows=[row],
                    trace=[("Tool version and FMUs", trace)],
                    description="The commit and FMUs this validation ran on (paths relative to "
