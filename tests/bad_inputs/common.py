@@ -11,6 +11,16 @@ import pytest
 from harness.commands import cli
 
 LATIN1 = "# Fahrbahnkrümmung: straße\n".encode("latin-1")
+#: the smallest valid scenario (0.1 s on a straight road), for cases whose fault lies elsewhere
+SCENARIO = """\
+[scenario]
+duration = 0.1
+[road]
+[[road.segment]]
+length = 500.0
+[ego]
+speed = 20.0
+"""
 
 
 class Scmil:

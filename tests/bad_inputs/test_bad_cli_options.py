@@ -8,16 +8,9 @@ from pathlib import Path
 
 import pytest
 
+from bad_inputs.common import SCENARIO
+
 PROFILE = "time,T_driver\n0,0\n1,0.5\n"
-SCENARIO = """\
-[scenario]
-duration = 0.1
-[road]
-[[road.segment]]
-length = 500.0
-[ego]
-speed = 20.0
-"""
 
 # scmil simulate PROFILE <options>: (id, options, what the message names)
 SIMULATE = [

@@ -11,19 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from bad_inputs.common import LATIN1
+from bad_inputs.common import LATIN1, SCENARIO
 from harness.scenario.bundled import PORTMAP_DIR
 
 GOOD = (PORTMAP_DIR / "Vehicle.toml").read_text(encoding="utf-8")
-SCENARIO = """\
-[scenario]
-duration = 0.1
-[road]
-[[road.segment]]
-length = 500.0
-[ego]
-speed = 20.0
-"""
 
 
 def _edit(a: str, b: str) -> str:
