@@ -139,7 +139,8 @@ def load_regression(path: str | Path | None, results_dir: Path, out_dir: Path) -
         raise EvidenceError(f"not valid XML ({exc})", where=str(path)) from None
     checks = []
     for suite in root.iter("testsuite"):
-        group = str(suite.get("name", "")).removeprefix("regress.")
+        group = str(suite.get("name", "")).removeprefix("scmil.regression.").removeprefix(
+            "regress.")  # the suite name of scmil regress --junit, today's and the old one
         for case in suite.iter("testcase"):
             bad = case.find("failure")
             if bad is None:

@@ -33,6 +33,7 @@ class Row:
     status: str  # pass | fail | n/a
     reason: str = ""
     evidence: str = ""  # where the measured value comes from (metric name, file)
+    time_s: float | None = None  # s this check's own work took, when measured (JUnit time)
 
     @classmethod
     def from_verdict(cls, v: Verdict, status: str | None = None) -> Row:
@@ -64,6 +65,7 @@ class Section:
     notes: list[str] = field(default_factory=list)
     description: str = ""
     elapsed: float | None = None  # s of wall time the checks took (JUnit suite time), if timed
+    started: str | None = None  # when the checks began (ISO 8601, JUnit timestamp), if timed
 
     @property
     def counts(self) -> dict[str, int]:

@@ -67,7 +67,7 @@ def test_report_files_are_well_formed(report: tuple[int, str, Path]) -> None:
     # controller comparisons simulate FMUs: they cannot take 0 s)
     suites = {el.get("name"): float(el.get("time"))
               for el in lxml.etree.parse(str(out / "validation.xml")).getroot()}
-    assert suites["validate.plants"] > 0.0 and suites["validate.controller"] > 0.0
+    assert suites["scmil.validation.plants"] > 0.0 and suites["scmil.validation.controller"] > 0.0
 
 
 # --- each check can fail ------------------------------------------------------------------

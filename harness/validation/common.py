@@ -8,6 +8,7 @@ import math
 import re
 import shutil
 import sys
+import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -20,6 +21,25 @@ REPO = Path(__file__).resolve().parents[2]
 
 class NotAvailable(Exception):
     """A prerequisite of a check is missing (reported as n/a with the reason)."""
+
+
+#: the instant the previous check of the running family finished (time.perf_counter)
+_last_check = [time.perf_counter()]
+
+
+def start_timing() -> None:
+    """A family of checks begins: the next row's time counts from now."""
+    _last_check[0] = time.perf_counter()
+
+
+def timed(row: Row) -> Row:
+    """Stamp ``row.time_s`` with the wall time since the previous check of its family ended
+    (or the family began): the work of this check. Checks that share one computation (the
+    outputs of one controller run) carry it on the first and their own comparison after."""
+    now = time.perf_counter()
+    row.time_s = now - _last_check[0]
+    _last_check[0] = now
+    return row
 
 
 def fmt_value(x: float) -> str:
@@ -35,21 +55,21 @@ def check_row(rid: str, text: str, value: float, limit: float, op: str = "<=", u
     ok = {"<=": value <= limit, ">=": value >= limit}[op] if math.isfinite(value) else False
     u = f" {unit}" if unit else ""
     sym = {"<=": "≤", ">=": "≥"}[op]
-    measured, required = fmt_value(value), f"{sym} {fmt_value(limit)}"
-    return Row(id=rid, text=text, measured=f"{measured}{u}", limit=f"{required}{u}",
-               status="pass" if ok else "fail",
-               reason="" if ok else f"measured {measured}, required {required}",
-               evidence=evidence)
+    measured, required = f"{fmt_value(value)}{u}", f"{sym} {fmt_value(limit)}{u}"
+    return timed(Row(id=rid, text=text, measured=measured, limit=required,
+                     status="pass" if ok else "fail",
+                     reason="" if ok else f"measured {measured}, required {required}",
+                     evidence=evidence))
 
 
 def na_row(rid: str, text: str, why: str) -> Row:
-    return Row(id=rid, text=text, measured="—", limit="—", status="n/a",
-               reason=f"not available: {why}")
+    return timed(Row(id=rid, text=text, measured="—", limit="—", status="n/a",
+                     reason=f"not available: {why}"))
 
 
 def error_row(rid: str, text: str, exc: BaseException) -> Row:
-    return Row(id=rid, text=text, measured="—", limit="—", status="fail",
-               reason=f"{type(exc).__name__}: {exc}")
+    return timed(Row(id=rid, text=text, measured="—", limit="—", status="fail",
+                     reason=f"{type(exc).__name__}: {exc}"))
 
 
 def fmu_paths(names: Sequence[str] | None = None) -> dict[str, Path]:

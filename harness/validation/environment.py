@@ -7,7 +7,7 @@ import re
 import sys
 from importlib import metadata
 
-from harness.validation.common import na_row
+from harness.validation.common import na_row, timed
 from reports.html import Row, Section
 
 
@@ -17,8 +17,9 @@ def check_environment() -> Section:
                                     ("machine", platform.machine()),
                                     ("python", sys.version.split()[0])]
     ok_py = sys.version_info >= (3, 11)
-    rows.append(Row(id="ENV-PYTHON", text="Python ≥ 3.11", measured=sys.version.split()[0],
-                    limit="≥ 3.11", status="pass" if ok_py else "fail"))
+    rows.append(timed(Row(id="ENV-PYTHON", text="Python ≥ 3.11",
+                          measured=sys.version.split()[0], limit="≥ 3.11",
+                          status="pass" if ok_py else "fail")))
     try:
         requires = metadata.requires("scmil") or []
     except metadata.PackageNotFoundError:
@@ -37,22 +38,23 @@ def check_environment() -> Section:
         try:
             have = metadata.version(name)
         except metadata.PackageNotFoundError:
-            rows.append(Row(id=rid, text=f"{name} installed", measured="missing",
-                            limit=f"≥ {minimum}" if minimum else "installed", status="fail",
-                            reason=f"{name} is not installed"))
+            rows.append(timed(Row(id=rid, text=f"{name} installed", measured="missing",
+                                  limit=f"≥ {minimum}" if minimum else "installed",
+                                  status="fail", reason=f"{name} is not installed")))
             continue
         trace.append((name, have))
         ok = minimum is None or _version_tuple(have) >= _version_tuple(minimum)
-        rows.append(Row(id=rid, text=f"{name} installed, at least the required version",
-                        measured=have, limit=f"≥ {minimum}" if minimum else "any",
-                        status="pass" if ok else "fail",
-                        reason="" if ok else f"{name} {have} is older than {minimum}"))
+        rows.append(timed(Row(id=rid, text=f"{name} installed, at least the required version",
+                              measured=have, limit=f"≥ {minimum}" if minimum else "any",
+                              status="pass" if ok else "fail",
+                              reason="" if ok else f"{name} {have} is older than {minimum}")))
     from fmus.build import compiler_version
 
     cc = compiler_version()
-    rows.append(Row(id="ENV-CC", text="C compiler available (builds the FMUs)",
-                    measured=cc or "none", limit="found", status="pass" if cc else "fail",
-                    reason="" if cc else "no cc/gcc/clang on PATH and $CC unset"))
+    rows.append(timed(Row(id="ENV-CC", text="C compiler available (builds the FMUs)",
+                          measured=cc or "none", limit="found",
+                          status="pass" if cc else "fail",
+                          reason="" if cc else "no cc/gcc/clang on PATH and $CC unset")))
     if cc:
         trace.append(("C compiler", cc))
     try:

@@ -20,6 +20,7 @@ import control
 import numpy as np
 
 from controller.params import load_params
+from harness.validation.common import timed
 from reports.html import Row, Section
 
 #: acceptance: classic robustness margins and a well-damped column at LoHA = 1
@@ -84,12 +85,13 @@ def check_loha_margins() -> Section:
             ("PM", "phase margin", m.phase_margin_deg, PM_MIN_DEG, "deg"),
             ("GM", "gain margin (factor)", m.gain_margin, GM_MIN, ""),
             ("ZETA", "closed-loop damping ratio", m.damping, ZETA_MIN, "")):
-        rows.append(Row(
+        rows.append(timed(Row(
             id=f"LOHA-{rid}", text=f"LoHA loop at LoHA = 1, closed at {tag}: {text}",
             measured=_fmt(val, unit), limit=f"≥ {_fmt(lim, unit)}",
             status="pass" if val >= lim else "fail",
-            reason="" if val >= lim else f"measured {_fmt(val, unit)}",
-            evidence=f"crossover {m.crossover:.3g} rad/s; python-control stability_margins"))
+            reason="" if val >= lim else f"measured {_fmt(val, unit)}, required "
+                                         f"≥ {_fmt(lim, unit)}",
+            evidence=f"crossover {m.crossover:.3g} rad/s; python-control stability_margins")))
     J, B, K, K_max, B_add = loop_gains(values)
     slow = margins(values, 0.01)
     return Section(

@@ -65,11 +65,12 @@ def check_plants(paths: Mapping[str, Path], workdir: Path) -> Section:
                           list(VEHICLE_SIGNALS))
             ref = refm.vehicle_reference(fmu["time"], schedule, x0, params)
             err, which = rel_error(fmu, ref, VEHICLE_SIGNALS)
-            rows.append(check_row(rid, text, err, PLANT_REL_TOL,
-                             evidence=f"max |FMU − ref| / range, worst signal {which}"))
+            # the plot before the row: its time is this check's (common.timed)
             images.append(Image.from_png(overlay_plot(
                 workdir / f"{rid}.png", text, fmu["time"], fmu, ref, ["y", "r", "ay", "Fyf"]),
                 f"{rid}: FMU (dashed) over the reference"))
+            rows.append(check_row(rid, text, err, PLANT_REL_TOL,
+                                  evidence=f"max |FMU − ref| / range, worst signal {which}"))
         except NotAvailable as exc:
             rows.append(na_row(rid, text, str(exc)))
         except Exception as exc:
@@ -105,11 +106,11 @@ def check_plants(paths: Mapping[str, Path], workdir: Path) -> Section:
                 if sat != refm.STEERING["T_assist_max"]:
                     raise AssertionError(f"assist not saturated at 15 N·m (max {sat})")
             err, which = rel_error(fmu, ref, sig)
-            rows.append(check_row(rid, text, err, PLANT_REL_TOL,
-                             evidence=f"max |FMU − ref| / range, worst signal {which}"))
             images.append(Image.from_png(overlay_plot(
                 workdir / f"{rid}.png", text.split(" vs ")[0].rstrip(", "), fmu["time"], fmu, ref,
                 ["theta", "omega"]), f"{rid}: FMU (dashed) over the reference"))
+            rows.append(check_row(rid, text, err, PLANT_REL_TOL,
+                                  evidence=f"max |FMU − ref| / range, worst signal {which}"))
         except NotAvailable as exc:
             rows.append(na_row(rid, text, str(exc)))
         except Exception as exc:

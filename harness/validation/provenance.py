@@ -7,6 +7,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from pathlib import Path
 
+from harness.validation.common import timed
 from reports.html import Row, Section
 
 
@@ -20,11 +21,12 @@ def check_provenance(paths: Mapping[str, Path]) -> Section:
     state = ("working tree clean" if dirty is False else "uncommitted changes in the working "
              "tree: the validated tool is this commit plus those changes" if dirty else
              "working tree state unknown")
-    row = Row(id="PROV-GIT", text="Git commit of the validated tool recorded",
-              measured=commit or "—", limit="recorded", status="pass" if commit else "n/a",
-              reason="" if commit else "not a git checkout (or git missing): the tool "
-                                       "version cannot be traced to a commit",
-              evidence=state)
+    row = timed(Row(id="PROV-GIT", text="Git commit of the validated tool recorded",
+                    measured=commit or "—", limit="recorded",
+                    status="pass" if commit else "n/a",
+                    reason="" if commit else "not a git checkout (or git missing): the tool "
+                                             "version cannot be traced to a commit",
+                    evidence=state))
     trace = [("git commit", commit or "not recorded"),
              ("git dirty (uncommitted changes)", {True: "yes", False: "no"}.get(dirty,
                                                                                  "unknown"))]
