@@ -10,7 +10,9 @@ import pytest
 from reports.metrics import (
     METRIC_NAMES,
     METRIC_SIGNALS,
+    alternating_extrema,
     compute_metrics,
+    damping,
     damping_ratio,
     event_times,
     json_safe,
@@ -135,31 +137,83 @@ def test_settled_window_and_unknown_window() -> None:
         compute_metrics(s, window="middle")
 
 
-@pytest.mark.parametrize("zeta", [0.05, 0.1, 0.25, 0.4, 0.7])
+def _zeta(ratio: float) -> float:
+    """Damping ratio of a half-period decrement A_{k+1} / A_k = ratio (an independent form:
+    zeta = sin(atan(delta / pi)))."""
+    return math.sin(math.atan(math.log(1 / ratio) / math.pi))
+
+
+@pytest.mark.parametrize("zeta", [0.05, 0.1, 0.25, 0.4, 0.7, 0.9])
 def test_damping_ratio_of_a_damped_sinusoid(zeta: float) -> None:
-    """exp(-zeta wn t) sin(wd t) at the column's ~4 Hz: its log decrement gives zeta back (the
-    half-wave peaks are exactly half a damped period apart; sampling at 1 ms costs < 1 %)."""
+    """exp(-zeta wn t) sin(wd t) at the column's ~4 Hz: its decrement gives zeta back (the
+    extrema are exactly half a damped period apart; refined between the 1 ms samples)."""
     t = np.arange(0.0, 4.0, 0.001)
     wn = 2 * math.pi * 4.0
     x = 3.0 * np.exp(-zeta * wn * t) * np.sin(wn * math.sqrt(1 - zeta**2) * t)
-    assert damping_ratio(t, x) == pytest.approx(zeta, rel=0.01)
-    # half-waves below 20 % of the largest (the ringing's tail, noise) do not count
+    assert damping_ratio(t, x) == pytest.approx(zeta, abs=1e-5)
+    # a 1e-4 ripple neither splits a swing nor counts as one (20 % rule); it moves each peak
+    # by <= 1e-4, so delta by <= 1e-4 (1/A1 + 1/A2) and zeta by d(zeta)/d(delta) times that
+    delta = math.pi * zeta / math.sqrt(1 - zeta**2)
+    a1 = 3.0 * math.sqrt(1 - zeta**2) * math.exp(-delta * math.acos(zeta) / math.pi)
+    tol = 1e-4 * (1 / a1 + math.exp(delta) / a1) * math.pi**2 / (math.pi**2 + delta**2) ** 1.5
     assert damping_ratio(t, x + 1e-4 * np.sin(2 * math.pi * 40 * t)) == pytest.approx(
-        zeta, rel=0.01)
+        zeta, abs=tol + 1e-5)
 
 
-def test_damping_ratio_aperiodic_growing_and_slow() -> None:
+def test_damping_not_evaluable_growing_and_slow() -> None:
     t = np.arange(0.0, 3.0, 0.001)
-    assert damping_ratio(t, t * np.exp(-5 * t)) == 1.0  # one swing, never back: aperiodic
-    grow = np.exp(0.3 * t) * np.sin(2 * math.pi * 4 * t)
-    assert damping_ratio(t, grow) == 0.0  # unstable: peaks grow
-    # a fast pulse followed by a slow (0.5 Hz) unwinding is not an oscillation of the wheel
+    d = damping(t, t * np.exp(-5 * t))  # one swing, never back: aperiodic
+    assert math.isnan(d.zeta) and "aperiodic" in d.reason
+    d = damping(t, np.zeros_like(t))
+    assert math.isnan(d.zeta) and "no swing" in d.reason
+    d = damping(t[:0], t[:0])
+    assert math.isnan(d.zeta) and "empty" in d.reason
+    x = np.sin(2 * math.pi * 4 * t)
+    x[1500] = math.nan
+    assert "non-finite" in damping(t, x).reason
+    # unstable: peaks grow by exp(0.3 pi / wd) every half period, a negative damping ratio
+    wd = 2 * math.pi * 4
+    grow = np.exp(0.3 * t) * np.sin(wd * t)
+    assert damping_ratio(t, grow) == pytest.approx(-_zeta(math.exp(-0.3 * math.pi / wd)),
+                                                   abs=1e-5)
+    # a fast swing and a slow (0.25 Hz) swing back of 0.3 of it: a swing, whatever its period
     t = np.arange(0.0, 2.2, 0.001)
     slow = np.where(t < 0.2, np.sin(math.pi * t / 0.2), -0.3 * np.sin(math.pi * (t - 0.2) / 2.0))
-    assert damping_ratio(t, slow) == 1.0
-    assert damping_ratio(t, slow, max_half_period=5.0) == pytest.approx(
-        math.log(1 / 0.3) / math.hypot(math.pi, math.log(1 / 0.3)), rel=1e-3)
-    assert math.isnan(damping_ratio(t[:0], t[:0]))
+    assert damping_ratio(t, slow) == pytest.approx(_zeta(0.3), abs=1e-6)
+
+
+def test_damping_band_keeps_noisy_zero_crossings_one_swing() -> None:
+    """Noise inside the floor's band: without the hysteresis the zero crossings chatter into
+    tiny half-waves that break the pairs; with it the decrement is that of the swing."""
+    t = np.arange(0.0, 3.0, 0.01)
+    wn, zeta = 2 * math.pi * 4, 0.3
+    x = 1.5 * np.exp(-zeta * wn * t) * np.sin(wn * math.sqrt(1 - zeta**2) * t)
+    x += np.random.default_rng(3).uniform(-4e-4, 4e-4, len(t))
+    assert damping_ratio(t, x, floor=1e-3) == pytest.approx(zeta, abs=2e-3)
+    ext = alternating_extrema(t, x, floor=1e-3)
+    assert all(a * b < 0 for (_, a), (_, b) in zip(ext, ext[1:], strict=False))  # alternating
+    assert all(abs(v) > 1e-3 for _, v in ext)
+
+
+def test_s1_release_swing_gives_its_decrement() -> None:
+    """The swing the issue names: -1.356 -> +0.404 -> -0.107 rad/s after S1's release, 0.7 s
+    and 1.6 s apart (slower than 1 Hz): zeta = min over the two pairs of the decrement."""
+    s = _series(8.0)
+    t = s["time"]
+    s["released"][(t >= 2.0) & (t < 7.0)] = 1.0
+    # one sine lobe per half-wave, peaks at 2.1, 2.8 and 4.4 s (on samples)
+    w = np.zeros_like(t)
+    for ta, tb, peak in ((2.0, 2.2, -1.356), (2.2, 3.4, 0.404), (3.4, 5.4, -0.107)):
+        k = (t >= ta) & (t < tb)
+        w[k] = peak * np.sin(math.pi * (t[k] - ta) / (tb - ta))
+    s["omega"] = w
+    r: dict[str, str] = {}
+    m = compute_metrics(s, reasons=r)
+    assert m["omega_damping_released"] == pytest.approx(
+        min(_zeta(0.404 / 1.356), _zeta(0.107 / 0.404)), abs=1e-6)
+    assert m["omega_damping_released"] == pytest.approx(0.36, abs=0.005)
+    assert "omega_damping_released" not in r
+    assert metric_traces(s)["omega_damping_released"].t_extreme == pytest.approx(2.1)
 
 
 def test_hands_off_effort_and_solve_time_metrics() -> None:
@@ -178,16 +232,19 @@ def test_hands_off_effort_and_solve_time_metrics() -> None:
     s["solve_cpu_time"] = np.full_like(t, 5e-5)
     m = compute_metrics(s)
     assert m["t_release"] == pytest.approx(3.0) and m["loha_at_release"] == 0.95
-    # sampled at 10 ms: the peak and the decrement are exact to the sampling
+    # sampled at 10 ms: a sampled peak is low by <= wn^2 h^2 / 8 (x'' = -wn^2 x at a peak);
+    # the decrement's extrema are refined between the samples (error ~(wn h)^3, < 1e-3)
     assert m["omega_abs_max_released"] == pytest.approx(
         2.0 * math.sqrt(1 - zeta**2) * math.exp(-zeta * math.acos(zeta) / math.sqrt(1 - zeta**2)),
-        rel=0.01)
-    assert m["omega_damping_released"] == pytest.approx(zeta, abs=0.02)
+        rel=wn**2 * DT**2 / 8)
+    assert m["omega_damping_released"] == pytest.approx(zeta, abs=1e-3)
     assert m["t_driver_above_4_duration"] == pytest.approx(0.5)
     assert m["solve_time_max"] == 3e-3 and m["solve_time_p99"] == pytest.approx(1e-4)
     assert m["solve_cpu_time_p99"] == pytest.approx(5e-5)
     del s["released"]
-    assert math.isnan(compute_metrics(s)["omega_damping_released"])
+    r: dict[str, str] = {}
+    assert math.isnan(compute_metrics(s, reasons=r)["omega_damping_released"])
+    assert "no release" in r["omega_damping_released"]
 
 
 # --- traceability: signals, window and instant of each metric ----------------------------------
@@ -246,5 +303,87 @@ def test_every_metric_has_signals() -> None:
     s = _traced_series()
     m = compute_metrics(s)
     tr = metric_traces(s)
-    assert METRIC_NAMES - {"window_start"} <= set(METRIC_SIGNALS)  # every metric traceable
-    assert set(tr) <= set(m)
+    assert METRIC_NAMES <= set(METRIC_SIGNALS)  # every metric traceable
+    assert set(tr) == set(m)
+
+
+def _full() -> dict[str, np.ndarray]:
+    s = _traced_series()
+    t = s["time"]
+    s["released"][(t >= 14.0) & (t < 18.0)] = 1.0
+    s["omega"] = np.where(t >= 14.0, np.exp(-3 * (t - 14.0)) * np.sin(25 * (t - 14.0)), 0.0)
+    s["clearance_min"] = s["clearance_left"] + 1.0
+    s["ttc_left"] = np.interp(t, [0, 5, 6, 20], [9, 9, 2, 9])
+    s["solve_time"] = np.full_like(t, 1e-4)
+    s["solve_cpu_time"] = np.full_like(t, 9e-5)
+    return s
+
+
+@pytest.mark.parametrize("window", ["all", "return"])
+@pytest.mark.parametrize("case", ["events", "no events", "no return window", "empty"])
+def test_every_metric_has_a_window_an_instant_inside_it_or_a_note(window: str,
+                                                                   case: str) -> None:
+    s = _full()
+    if case in ("no events", "no return window"):
+        s["intention"][:] = 0.0
+        s["released"][:] = 0.0 if case == "no events" else s["released"]
+    elif case == "empty":
+        s = {k: v[:0] for k, v in s.items()}
+    reasons: dict[str, str] = {}
+    m = compute_metrics(s, window=window, reasons=reasons)
+    tr = metric_traces(s, window=window)
+    assert set(tr) == set(m) == METRIC_NAMES
+    for name, x in tr.items():
+        a, b = x.window
+        if case != "empty":
+            assert a <= b, name
+        if x.t_extreme is None:
+            assert x.note, name  # why there is no instant
+        else:
+            assert a - 1e-9 <= x.t_extreme <= b + 1e-9, (name, x)
+    # a reason for every NaN and inf, and only for those
+    assert set(reasons) == {k for k, v in m.items() if not math.isfinite(v)}
+    assert all(reasons.values())
+    if case == "empty":
+        assert all(math.isnan(v) for v in m.values())
+        assert set(reasons.values()) == {"the time series is empty"}
+
+
+def test_losa_initial_instant_lies_in_its_window_in_the_return_window() -> None:
+    """S3-LOSA-START read the sample before the return, outside the window it reported."""
+    s = _traced_series()
+    m = compute_metrics(s, window="return")
+    x = metric_traces(s, window="return")["losa_initial"]
+    assert x.window[0] <= x.t_extreme < m["window_start"]
+    assert _at(s, "LoSA", x.t_extreme) == m["losa_initial"]
+
+
+def test_losa_min_after_auto_catches_a_relapse() -> None:
+    """S3's return: 1.0 at 15.35 s, back to 0.61 at 15.85 s, 1.0 at 16.30 s."""
+    s = _series(26.0)
+    t = s["time"]
+    s["intention"][(t >= 2.0) & (t < 12.37)] = 1.0
+    s["LoSA"] = np.interp(t, [0, 15.0, 15.35, 15.7, 15.85, 16.3, 26],
+                          [0, 0, 1.0, 1.0, 0.61, 1.0, 1.0])
+    m = compute_metrics(s, window="return")
+    assert m["losa_min_after_auto"] == pytest.approx(0.61)
+    x = metric_traces(s, window="return")["losa_min_after_auto"]
+    assert x.t_extreme == pytest.approx(15.85) and x.window[0] == pytest.approx(15.34)
+    s["LoSA"] = np.where(t >= 15.35, 1.0, 0.0)  # straight back: no relapse
+    assert compute_metrics(s, window="return")["losa_min_after_auto"] == 1.0
+    s["LoSA"] = np.where(t >= 15.35, 0.9, 0.0)  # never automated: not evaluable, with why
+    r: dict[str, str] = {}
+    assert math.isnan(compute_metrics(s, window="return", reasons=r)["losa_min_after_auto"])
+    assert "never reaches automated" in r["losa_min_after_auto"]
+
+
+def test_hands_off_is_judged_on_the_first_released_span_only() -> None:
+    s = _series()
+    t = s["time"]
+    s["released"][(t >= 2.0) & (t < 4.0)] = 1.0
+    s["released"][t >= 7.0] = 1.0  # a second release later: not part of the first swing
+    s["omega"] = np.where((t >= 2.0) & (t < 2.4), np.sin(2 * math.pi * (t - 2.0) / 0.4), 0.0)
+    s["omega"][t >= 7.0] = 3.0
+    m = compute_metrics(s)
+    assert m["omega_abs_max_released"] == pytest.approx(1.0)
+    assert metric_traces(s)["omega_abs_max_released"].window == (2.0, pytest.approx(3.99))

@@ -110,7 +110,8 @@ def test_metric_names_are_what_compute_metrics_measures() -> None:
     step = (t > 2.0).astype(float)
     s = {"time": t, "intention": step * (t < 6.0), "released": (t > 4.0).astype(float),
          "e_y": 0.5 * np.sin(t), "T_assist": np.cos(t), "T_driver": step, "ay": 0.1 * t,
-         "clearance_left": 5.0 - t, "clearance_min": 6.0 - t, "LoSA": 1.0 - 0.5 * step,
+         "clearance_left": 5.0 - t, "clearance_min": 6.0 - t, "ttc_left": 9.0 - t,
+         "LoSA": 1.0 - 0.5 * step,
          "LoHA": 0.8 * step, "mpc_status": np.zeros_like(t), "omega": np.sin(3.0 * t),
          "solve_time": np.full_like(t, 1e-4), "solve_cpu_time": np.full_like(t, 9e-5)}
     assert set(compute_metrics(s)) == METRIC_NAMES
