@@ -1,10 +1,15 @@
-"""Plots of a run: the paper's Figure 4 layout and a bird's-eye view of road, ego and traffic.
+"""Plots of a run: the paper's Figure 4 layout and a bird's-eye view of road, ego and traffic;
+the paper's Figure 4 of S1 | S2 | S3 side by side (:func:`plot_paper_figure4`) and the
+regression of each signal against its baseline tube (:func:`plot_regression`).
 
-Both read a results ``timeseries.csv`` (or an already-read series) and tolerate missing
-columns (a panel without data says so), so they work on partial runs and on third-party vehicle
-FMUs that record fewer signals. Each is written as PNG (150 dpi, embedded in the reports) and
-SVG (vector, next to it). Colours are the Okabe-Ito palette (distinguishable with the common
-colour-vision deficiencies); line styles differ too, so the curves can be told apart in grey.
+The run plots read a results ``timeseries.csv`` (or an already-read series) and tolerate
+missing columns (a panel without data says so), so they work on partial runs and on
+third-party vehicle FMUs that record fewer signals. Each is written as PNG (150 dpi, embedded
+in the reports) and SVG (vector, next to it; the two newer figures only when given an SVG
+path). Curves are decimated for drawing only (min-max per pixel column, peaks kept); every
+value a figure states is computed on the full series. Colours are the Okabe-Ito palette
+(distinguishable with the common colour-vision deficiencies); line styles differ too, so the
+curves can be told apart in grey.
 
 Requirement limits and the instant of each metric's extreme are drawn when given as marks
 (:class:`Mark`; the report builds them from the verdicts and ``metrics.metric_traces``).
@@ -12,10 +17,12 @@ Requirement limits and the instant of each metric's extreme are drawn when given
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import matplotlib
 
@@ -25,7 +32,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.colors import LinearSegmentedColormap  # noqa: E402
+from matplotlib.ticker import FixedLocator, MaxNLocator, NullLocator  # noqa: E402
 
+from reports.regress import RegressionTrace  # noqa: E402
 from reports.timeseries import Series, read_timeseries  # noqa: E402
 
 LANE_WIDTH = 3.5  # m, default when the run does not say (two-lane road, ego lane centred at 0)
@@ -382,3 +391,552 @@ def plot_convergence(path: str | Path, curves: Sequence[tuple[str, Sequence[floa
     ax.grid(True, which="major", alpha=0.3)
     ax.legend(fontsize=7, loc="lower right")
     return _save(fig, Path(path), svg)
+
+
+# --- the paper's Figure 4: S1 | S2 | S3 side by side, rows shared --------------------------
+
+#: the figure's kinds of verdict marks and how each is drawn (colour, marker, legend text)
+MARK_STYLES = {"fail": (C["vermillion"], "X", "failure (requirement not met)"),
+               "deviation": (C["sky"], "D", "accepted deviation (DEV-n)")}
+WINDOW_COLOUR = C["yellow"]
+#: buckets per curve when drawing (2 points each: min and max): about one per pixel of a
+#: column at PNG_DPI, so peaks survive; only what is drawn is decimated, never what is measured
+DRAW_BUCKETS = 600
+
+
+class Window(NamedTuple):
+    """A judged time window, shaded over every row of its column."""
+
+    t0: float
+    t1: float
+    label: str
+
+
+class Limit(NamedTuple):
+    """A requirement limit: a horizontal line in the row of ``signal`` (its unit)."""
+
+    signal: str
+    value: float
+    label: str
+
+
+class VerdictMark(NamedTuple):
+    """A failed verdict or an accepted deviation at its instant: ``value`` in the signal's unit,
+    ``kind`` one of :data:`MARK_STYLES`."""
+
+    t: float
+    signal: str
+    value: float
+    text: str
+    kind: str
+
+
+@dataclass(frozen=True)
+class PaperPanel:
+    """One column of :func:`plot_paper_figure4`: a run's series (as
+    :func:`reports.timeseries.read_timeseries` gives), its title, the judged windows, limit
+    lines and verdict marks (plain tuples in the field order of :class:`Window`,
+    :class:`Limit`, :class:`VerdictMark` are accepted)."""
+
+    series: Mapping[str, np.ndarray]
+    title: str
+    windows: Sequence[tuple[float, float, str]] = ()
+    limits: Sequence[tuple[str, float, str]] = ()
+    marks: Sequence[tuple[float, str, float, str, str]] = ()
+
+    def __post_init__(self) -> None:
+        for m in self.marks:
+            if VerdictMark(*m).kind not in MARK_STYLES:  # a programming error, not user input
+                raise ValueError(f"{self.title}: mark kind {m[4]!r} is not one of "
+                                 f"{', '.join(MARK_STYLES)}")
+
+
+# (key, y label of the first column, unit, curves as in _TORQUES); T_mpc is drawn as the share
+# the car gets, LoSA·T_mpc: at LoSA = 0 the MPC's command is computed but not applied (S2's
+# T_mpc reaches -13 N·m while the wheel gets none of it)
+_PAPER_ROWS: tuple[tuple[str, str, str, list[tuple[str, str, str, str, float]]], ...] = (
+    ("authority", "LoHA, LoSA", "-", _AUTHORITY),
+    ("torque", "torque", "N·m", [(c, lab, col, ls, min(lw, 1.8)) for c, lab, col, ls, lw
+                                 in _TORQUES if c != "T_loha"]),
+    ("ay", "ay", "m/s²", [("ay", "ay (lateral acceleration)", C["blue"], "-", 1.2)]),
+    ("e_y", "e_y", "m", [("e_y", "e_y (lateral error)", C["blue"], "-", 1.2)]),
+    ("theta", "θ wheel", "rad", [("theta", "θ (steering-wheel angle)", C["blue"], "-", 1.2)]),
+    ("omega", "ω wheel", "rad/s", [("omega", "ω (steering-wheel rate)", C["green"], "-",
+                                    1.2)]),
+)
+#: row of each signal a limit or mark may name (T_mpc's marks go to the torque row)
+PAPER_ROW_OF = {sig: i for i, row in enumerate(_PAPER_ROWS) for sig, *_ in row[3]}
+PAPER_ROW_OF.update({"T_mpc": 1, "T_loha": 1, "T_assist_applied": 1})
+
+
+def decimate(t: np.ndarray, y: np.ndarray, buckets: int = DRAW_BUCKETS
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Min-max decimation for drawing: per bucket of consecutive samples the smallest and the
+    largest (in time order), plus the first and last sample; a NaN in a bucket is kept (the
+    gap stays visible). Short series come back unchanged."""
+    n = len(t)
+    if n <= 2 * buckets + 2:
+        return t, y
+    k = n // buckets
+    body = y[: buckets * k].reshape(buckets, k)
+    base = np.arange(buckets) * k
+    # argmin/argmax return a NaN's index when the bucket has one
+    idx = np.concatenate(([0], base + np.argmin(body, axis=1), base + np.argmax(body, axis=1),
+                          np.arange(buckets * k, n), [n - 1]))
+    idx = np.unique(idx)
+    return t[idx], y[idx]
+
+
+def _row_limits(values: list[np.ndarray], fixed: tuple[float, float] | None
+                ) -> tuple[float, float]:
+    finite = [v[np.isfinite(v)] for v in values]
+    finite = [v for v in finite if v.size]
+    lo = min((float(v.min()) for v in finite), default=math.nan)
+    hi = max((float(v.max()) for v in finite), default=math.nan)
+    if fixed is not None:
+        return (min(fixed[0], lo) if math.isfinite(lo) else fixed[0],
+                max(fixed[1], hi) if math.isfinite(hi) else fixed[1])
+    if not math.isfinite(lo):
+        return -1.0, 1.0
+    pad = 0.06 * (hi - lo) if hi > lo else max(0.05 * abs(hi), 0.5)
+    return lo - pad, hi + pad
+
+
+class _Placer:
+    """Puts labels on one axes where they cross the fewest curve segments, overlap no other
+    label and stay inside the axes: text does not hide the data it explains. Works in
+    display coordinates, so it runs once the axes limits are final."""
+
+    def __init__(self, ax: plt.Axes, curves: Sequence[tuple[np.ndarray, np.ndarray]]) -> None:
+        self.ax = ax
+        self.pt = ax.figure.dpi / 72.0  # display units per point
+        segs = [np.zeros((0, 4))]
+        for t, y in curves:
+            xy = ax.transData.transform(np.column_stack([t, y]))
+            ok = np.all(np.isfinite(xy), axis=1)
+            keep = ok[:-1] & ok[1:]
+            segs.append(np.hstack([xy[:-1][keep], xy[1:][keep]]))
+        self.segs = np.vstack(segs)
+        self.frame = ax.get_window_extent()
+        self.boxes: list[tuple[float, float, float, float]] = []
+
+    def hits(self, box: tuple[float, float, float, float]) -> int:
+        """How many curve segments cross ``box`` (x0, y0, x1, y1 in display units)."""
+        x0, y0, x1, y1 = box
+        s = self.segs
+        s = s[(np.minimum(s[:, 0], s[:, 2]) <= x1) & (np.maximum(s[:, 0], s[:, 2]) >= x0)
+              & (np.minimum(s[:, 1], s[:, 3]) <= y1) & (np.maximum(s[:, 1], s[:, 3]) >= y0)]
+        if not s.size:
+            return 0
+        dx, dy = s[:, 2] - s[:, 0], s[:, 3] - s[:, 1]
+        # a segment whose bounding box meets the box crosses it unless the box's four corners
+        # lie strictly on one side of its line
+        side = np.stack([dx * (cy - s[:, 1]) - dy * (cx - s[:, 0])
+                         for cx, cy in ((x0, y0), (x0, y1), (x1, y0), (x1, y1))])
+        return int(np.count_nonzero(~(np.all(side > 0, axis=0) | np.all(side < 0, axis=0))))
+
+    def place(self, text: str, candidates: Sequence[tuple[tuple[float, float],
+                                                           tuple[float, float]]],
+              fontsize: float, **kw: object) -> plt.Annotation:
+        """Annotate ``text`` at the best (data anchor, offset in points) candidate, the first
+        on a tie; the offset's signs say on which side of the anchor the text goes (0 in x:
+        centred)."""
+        w = 0.6 * fontsize * max(len(ln) for ln in text.splitlines()) * self.pt
+        h = 1.2 * fontsize * (text.count("\n") + 1) * self.pt
+        f = self.frame
+        best: tuple[tuple[int, int], int, tuple[float, float, float, float]] | None = None
+        for i, (anchor, (ox, oy)) in enumerate(candidates):
+            ax_, ay_ = self.ax.transData.transform(anchor)
+            x, y = ax_ + ox * self.pt, ay_ + oy * self.pt
+            x0 = x if ox > 0 else x - w if ox < 0 else x - w / 2
+            y0 = y if oy > 0 else y - h
+            box = (x0, y0, x0 + w, y0 + h)
+            outside = x0 < f.x0 - 1 or box[2] > f.x1 + 1 or y0 < f.y0 - 1 or box[3] > f.y1 + 1
+            overlap = sum(not (box[2] < b[0] or b[2] < x0 or box[3] < b[1] or b[3] < y0)
+                          for b in self.boxes)
+            cost = (1000 * outside + 100 * overlap + self.hits(box), i)
+            if best is None or cost < best[0]:
+                best = (cost, i, box)
+        assert best is not None
+        anchor, (ox, oy) = candidates[best[1]]
+        self.boxes.append(best[2])
+        return self.ax.annotate(text, anchor, xytext=(ox, oy), textcoords="offset points",
+                                ha="left" if ox > 0 else "right" if ox < 0 else "center",
+                                va="bottom" if oy > 0 else "top", fontsize=fontsize, **kw)
+
+
+def _time_axes(axes: Sequence[plt.Axes], span: tuple[float, float], nbins: int = 7,
+               label_last: bool = True) -> None:
+    """The same time range and grid on ``axes``, tick labels on the last one only (or none).
+    The others get their vertical grid as one line collection and no tick objects: creating
+    ticks is most of the drawing time of a figure with many panels."""
+    ticks = [x for x in MaxNLocator(nbins).tick_values(*span) if span[0] <= x <= span[1]]
+    for ax in axes:
+        ax.set_xlim(*span)
+        if label_last and ax is axes[-1]:
+            ax.xaxis.set_major_locator(FixedLocator(ticks))
+            continue
+        ax.xaxis.set_major_locator(NullLocator())
+        ax.vlines(ticks, 0.0, 1.0, transform=ax.get_xaxis_transform(),
+                  colors=plt.rcParams["grid.color"], lw=plt.rcParams["grid.linewidth"],
+                  alpha=0.3, zorder=0.5)
+
+
+def _fixed_labels(axes: Sequence[plt.Axes], inches: float) -> None:
+    """Y labels ``inches`` left of their axes: set, not computed, matplotlib skips measuring
+    every sibling's tick labels on each draw (a third of a many-panel figure's time)."""
+    for ax in axes:
+        width = ax.get_position().width * ax.figure.get_figwidth()
+        ax.yaxis.set_label_coords(-inches / width, 0.5)
+
+
+def _limit_labels(placer: _Placer, limits: Sequence[Limit]) -> None:
+    """Each limit label once, on the first line that carries it (labels of one value joined),
+    above or below the line at its right end, left end or middle: where it covers no curve."""
+    first: dict[str, float] = {}
+    for lim in limits:
+        first.setdefault(lim.label, lim.value)
+    by_value: dict[float, list[str]] = {}
+    for label, value in first.items():
+        by_value.setdefault(value, []).append(label)
+    x0, x1 = placer.ax.get_xlim()
+    for value, labels in by_value.items():
+        cands = [((x, value), (ox, oy)) for x, ox in ((x1, -2.0), (x0, 2.0), ((x0 + x1) / 2, 0.0))
+                 for oy in (1.5, -1.5)]
+        placer.place(", ".join(labels), cands, 6.0, color=LIMIT_COLOUR, zorder=7)
+
+
+def _verdict_marks(placer: _Placer, marks: Sequence[VerdictMark]) -> None:
+    """A marker per failure / accepted deviation, its text beside it where it covers no
+    curve (eight positions around the marker)."""
+    ax = placer.ax
+    for m in marks:
+        colour, marker, _ = MARK_STYLES[m.kind]
+        ax.plot([m.t], [m.value], ls="none", marker=marker, ms=8, color=colour, mec="black",
+                mew=0.8, zorder=8)
+        offs = [(ox, oy) for oy in (8.0, -8.0, 20.0, -20.0) for ox in (7.0, -7.0)]
+        placer.place(m.text, [((m.t, m.value), o) for o in offs], 6.5, color="black", zorder=9,
+                     bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": colour,
+                           "lw": 0.8, "alpha": 0.9})
+
+
+def _off_plot_note(ax: plt.Axes, limits: Sequence[Limit], marks: Sequence[VerdictMark]) -> None:
+    """Marks and limits of signals the figure has no row for (or with no value), written
+    under the column: nothing the caller asked for is dropped silently."""
+    items = [f"{m.kind.upper()} {m.text} ({m.signal}, {m.t:.2f} s)" for m in marks]
+    items += sorted({f"limit {lim.label} ({lim.signal} = {lim.value:g})" for lim in limits})
+    if items:
+        import textwrap
+
+        ax.text(0.0, -0.42, "not on a row: " + textwrap.fill("; ".join(items), 80),
+                transform=ax.transAxes, ha="left", va="top", fontsize=6, color="0.3")
+
+
+def plot_paper_figure4(runs: Sequence[PaperPanel], png_path: str | Path,
+                       svg_path: str | Path | None = None, *, title: str = "") -> Path:
+    """:func:`paper_figure4` written as PNG, and as SVG too when ``svg_path`` is given."""
+    return _save(paper_figure4(runs, title), Path(png_path), svg_path is not None,
+                 Path(svg_path) if svg_path is not None else None)
+
+
+def paper_figure4(runs: Sequence[PaperPanel], title: str = "") -> plt.Figure:
+    """The paper's Figure 4: one column per run (S1 | S2 | S3), rows shared across columns:
+    LoHA/LoSA, torques, ay, e_y, wheel angle θ, wheel rate ω. Each row has one y range for
+    every column; judged windows are shaded over the column, limits dashed grey (each label
+    once), failures and accepted deviations marked (colour + marker + legend entry)."""
+    if not runs:
+        raise ValueError("paper_figure4: no runs")
+    panels = [(p, _with_derived(dict(p.series)), [Window(*w) for w in p.windows],
+               [Limit(*lim) for lim in p.limits], [VerdictMark(*m) for m in p.marks])
+              for p in runs]
+    n_rows, n_cols = len(_PAPER_ROWS), len(panels)
+    width = 3.9 * n_cols + 2.2
+    fig = plt.figure(figsize=(width, 12.0))
+    n_win = max(len(p[2]) for p in panels)
+    # a fixed layout (computed once, cheap): row legends in the right margin, window labels
+    # between the titles and the top row, notes and the figure legend at the bottom
+    gs = fig.add_gridspec(n_rows, n_cols, left=0.065, right=1 - 2.1 / width,
+                          top=(0.93 if title else 0.955) - 0.011 * n_win, bottom=0.1,
+                          hspace=0.12, wspace=0.2)
+    # x is not shared: shared axes share their locator, and the rows above the bottom one
+    # draw their time grid without tick objects (_time_axes)
+    axes = [[fig.add_subplot(gs[r, c]) for c in range(n_cols)] for r in range(n_rows)]
+    for r in range(n_rows):
+        for c in range(1, n_cols):
+            axes[r][c].sharey(axes[r][0])
+    handles: list[dict[str, object]] = [{} for _ in range(n_rows)]
+    row_values: list[list[np.ndarray]] = [[] for _ in range(n_rows)]
+    drawn_xy: dict[tuple[int, int], list[tuple[np.ndarray, np.ndarray]]] = {}
+    for c, (p, s, windows, limits, marks) in enumerate(panels):
+        t = np.asarray(s["time"], dtype=float)
+        span = (float(t[0]), float(t[-1]))
+        for r, (_key, _lab, _unit, curves) in enumerate(_PAPER_ROWS):
+            ax = axes[r][c]
+            drawn = [cv for cv in curves if cv[0] in s]
+            xy = drawn_xy.setdefault((r, c), [])
+            for col, label, colour, style, lw in drawn:
+                y = np.asarray(s[col], dtype=float)
+                xy.append(decimate(t, y))
+                (line,) = ax.plot(*xy[-1], color=colour, ls=style, lw=lw, label=label)
+                handles[r].setdefault(label, line)
+                row_values[r].append(y)
+            if not drawn:
+                _no_data(ax, ", ".join(cv[0] for cv in curves))
+            ax.grid(True, alpha=0.3)
+            for lim in limits:
+                if PAPER_ROW_OF.get(lim.signal) == r and math.isfinite(lim.value):
+                    ax.axhline(lim.value, color=LIMIT_COLOUR, ls=(0, (6, 3)), lw=0.9, zorder=1.5)
+                    row_values[r].append(np.array([lim.value]))
+            row_values[r].append(np.array([m.value for m in marks
+                                           if PAPER_ROW_OF.get(m.signal) == r], dtype=float))
+            for w in windows:
+                a, b = max(w.t0, span[0]), min(w.t1, span[1])
+                if b > a:
+                    ax.axvspan(a, b, color=WINDOW_COLOUR, alpha=0.22, lw=0, zorder=0)
+        top = axes[0][c]
+        for i, w in enumerate(windows):  # labels above the top row, stacked: never on a curve
+            left = w.t0 < (span[0] + span[1]) / 2  # from its start, or back from its end
+            x = min(max(w.t0, span[0]), span[1]) if left else max(min(w.t1, span[1]), span[0])
+            top.annotate(w.label, (x, 1.0), xycoords=("data", "axes fraction"),
+                         xytext=(1 if left else -1, 2 + 9 * i), textcoords="offset points",
+                         fontsize=6.5, va="bottom", color="0.25", ha="left" if left else "right")
+        # y given: matplotlib then skips its per-draw search for the title's position
+        top.set_title(p.title, fontsize=10, pad=5 + 9 * len(windows), y=1.0)
+        _time_axes([axes[r][c] for r in range(n_rows)], span)
+        axes[-1][c].set_xlabel("time [s]")
+        axes[-1][c].xaxis.set_label_coords(0.5, -0.17)
+        _off_plot_note(axes[-1][c], [lim for lim in limits if lim.signal not in PAPER_ROW_OF],
+                       [m for m in marks if m.signal not in PAPER_ROW_OF
+                        or not math.isfinite(m.value)])
+    for r, (key, label, unit, _curves) in enumerate(_PAPER_ROWS):
+        lo, hi = _row_limits(row_values[r], (-0.05, 1.05) if key == "authority" else None)
+        axes[r][0].set_ylim(lo, hi)  # shared: the same range in every column
+        for c in range(n_cols):
+            axes[r][c].set_ylabel(f"{label} [{unit}]" if c == 0 else f"[{unit}]",
+                                  fontsize=9 if c == 0 else 7)
+        _fixed_labels(axes[r], 0.5)
+        if handles[r]:
+            axes[r][-1].legend(list(handles[r].values()), list(handles[r]), loc="upper left",
+                               bbox_to_anchor=(1.02, 1.0), fontsize=7, frameon=False,
+                               borderaxespad=0.0)
+    for c, (_p, _s, _w, limits, marks) in enumerate(panels):  # limits final: place the text
+        for r in range(n_rows):
+            placer = _Placer(axes[r][c], drawn_xy[(r, c)])
+            _limit_labels(placer, [lim for lim in limits if PAPER_ROW_OF.get(lim.signal) == r
+                                   and math.isfinite(lim.value)])
+            _verdict_marks(placer, [m for m in marks if PAPER_ROW_OF.get(m.signal) == r
+                                    and math.isfinite(m.value)])
+    fig.legend(*_paper_legend(panels), loc="lower center", ncol=4, fontsize=8, frameon=False,
+               bbox_to_anchor=(0.5, 0.0))
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def _paper_legend(panels: Sequence[tuple]) -> tuple[list[object], list[str]]:
+    """Figure legend of what is not a curve: shading, limit lines, the kinds of marks drawn."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles: list[object] = []
+    labels: list[str] = []
+    if any(p[2] for p in panels):
+        handles.append(Patch(color=WINDOW_COLOUR, alpha=0.35, lw=0))
+        labels.append("judged window")
+    if any(p[3] for p in panels):
+        handles.append(Line2D([], [], color=LIMIT_COLOUR, ls=(0, (6, 3)), lw=0.9))
+        labels.append("requirement limit")
+    kinds = {m.kind for p in panels for m in p[4]}
+    for kind, (colour, marker, text) in MARK_STYLES.items():
+        if kind in kinds:
+            handles.append(Line2D([], [], ls="none", marker=marker, ms=8, color=colour,
+                                  mec="black", mew=0.8))
+            labels.append(text)
+    return handles, labels
+
+
+#: metrics whose value is a level of their first signal (reports.metrics.METRIC_SIGNALS), so
+#: their limit is a line on that signal's row; |x| metrics get the line on both sides (or, for a
+#: band, on the side of the extreme). Durations, times, counts and rises have no line.
+ABS_LEVEL_METRICS = frozenset({"t_assist_abs_max", "t_driver_abs_max", "ay_abs_max",
+                               "e_y_abs_max", "e_y_abs_final", "e_y_abs_max_settled",
+                               "omega_abs_max_released"})
+LEVEL_METRICS = ABS_LEVEL_METRICS | {"min_clearance_left", "min_clearance_min", "losa_min",
+                                     "losa_final", "losa_initial", "loha_max",
+                                     "loha_at_release"}
+
+
+def _at(s: Mapping[str, np.ndarray], sig: str, t: float) -> float:
+    k = int(np.clip(np.searchsorted(s["time"], t - 1e-9), 0, len(s["time"]) - 1))
+    return float(s[sig][k])
+
+
+def paper_panel(series: Mapping[str, np.ndarray], title: str, verdicts: Sequence[object],
+                metrics_window: str = "all", windows: Sequence[tuple[float, float, str]] = ()
+                ) -> PaperPanel:
+    """A :class:`PaperPanel` from a run's verdicts (:class:`reports.requirements.Verdict`):
+    the limit of every level requirement on its signal's row, a mark at the instant of every
+    failed verdict and accepted deviation (on the curve: the signal's value there), the
+    ``return`` metrics window (run.json ``judging``) and the windows of the marked verdicts
+    shaded, besides ``windows``."""
+    from reports.metrics import METRIC_SIGNALS, event_times
+
+    t = np.asarray(series["time"], dtype=float)
+    shade = [Window(*w) for w in windows]
+    if metrics_window == "return":
+        t_ret = event_times(series)["t_return"]
+        if math.isfinite(t_ret):
+            shade.append(Window(t_ret, float(t[-1]), f"judged: return phase (from {t_ret:.2f} s)"))
+    limits: list[Limit] = []
+    marks: list[VerdictMark] = []
+    for v in verdicts:
+        sigs = METRIC_SIGNALS.get(getattr(v, "metric", ""), ())
+        if not sigs or sigs[0] not in series:
+            continue
+        sig, vid = sigs[0], str(v.id)
+        t_inst = getattr(v, "t_instant", None)
+        status = getattr(v, "status", None) or ("pass" if v.passed else "fail")
+        if v.metric in LEVEL_METRICS:
+            bounds = tuple(v.limit) if isinstance(v.limit, tuple) else (float(v.limit),)
+            if v.metric in ABS_LEVEL_METRICS:
+                if len(bounds) == 2:  # a band: on the side of the extreme only
+                    y = np.asarray(series[sig], dtype=float)
+                    t_ext = t_inst if t_inst is not None else float(t[np.nanargmax(np.abs(y))])
+                    side = -1.0 if _at(series, sig, t_ext) < 0 else 1.0
+                    bounds = tuple(side * b for b in bounds)
+                else:
+                    bounds = tuple(x for b in bounds for x in (b, -b))
+            limits += [Limit(sig, float(b), vid) for b in bounds]
+        if status in MARK_STYLES and t_inst is not None and math.isfinite(t_inst):
+            unit = f" {v.unit}" if getattr(v, "unit", "") else ""
+            meas = "not measured" if v.measured is None or not math.isfinite(v.measured) \
+                else f"{v.measured:.3g}{unit}"
+            dev = f" ({v.deviation})" if status == "deviation" and getattr(v, "deviation",
+                                                                           None) else ""
+            marks.append(VerdictMark(float(t_inst), sig, _at(series, sig, t_inst),
+                                     f"{vid}: {meas}{dev}", status))
+            w = getattr(v, "window", None)
+            if w is not None and all(math.isfinite(x) for x in w) and \
+                    (w[0] > t[0] + 1e-6 or w[1] < t[-1] - 1e-6) and \
+                    not any(abs(w[0] - s.t0) < 1e-6 and abs(w[1] - s.t1) < 1e-6 for s in shade):
+                shade.append(Window(float(w[0]), float(w[1]), f"{vid} window"))
+    return PaperPanel(series=series, title=title, windows=shade, limits=limits, marks=marks)
+
+
+# --- regression: each signal against its baseline and tube --------------------------------
+
+
+def _margin_text(tr: RegressionTrace) -> str:
+    u = f" {tr.unit}" if tr.unit else ""
+    if tr.verdict.reason and not math.isfinite(tr.worst_margin):
+        import textwrap
+
+        return textwrap.fill(tr.verdict.reason, 48)
+    if tr.worst_margin >= 0:
+        return f"smallest margin {tr.worst_margin:.3g}{u} at {tr.worst_time:.2f} s"
+    return f"largest violation {-tr.worst_margin:.3g}{u} at {tr.worst_time:.2f} s"
+
+
+def plot_regression(scenario: str, signals: Sequence[RegressionTrace], png_path: str | Path,
+                    svg_path: str | Path | None = None, *, columns: int = 3) -> Path:
+    """:func:`regression_figure` written as PNG, and as SVG too when ``svg_path`` is given."""
+    return _save(regression_figure(scenario, signals, columns), Path(png_path),
+                 svg_path is not None, Path(svg_path) if svg_path is not None else None)
+
+
+def regression_figure(scenario: str, signals: Sequence[RegressionTrace], columns: int = 3
+                      ) -> plt.Figure:
+    """One small panel per signal of ``scenario``: on top the result over its baseline and
+    tube (shaded band), below the difference result - baseline inside the tube's half-widths
+    (where the margin can be read); the worst margin (:class:`reports.regress.RegressionTrace`:
+    the smallest distance to the tube edge, or the largest violation) is marked on both and
+    annotated with its unit and instant, samples outside the tube are marked too."""
+    if not signals:
+        raise ValueError(f"regression_figure: no signals for {scenario}")
+    n = len(signals)
+    cols = min(columns, n)
+    rows = math.ceil(n / cols)
+    fig = plt.figure(figsize=(4.2 * cols, 2.35 * rows + 0.9))
+    top = 1 - 0.75 / (2.35 * rows + 0.9)
+    outer = fig.add_gridspec(rows, cols, left=0.07, right=0.985, top=top,
+                             bottom=0.35 / (2.35 * rows + 0.9) + 0.03, hspace=0.42, wspace=0.28)
+    spans = [(float(tr.view.t[0]), float(tr.view.t[-1])) for tr in signals
+             if tr.view is not None and tr.view.t.size]
+    t_all = (min(a for a, _ in spans), max(b for _, b in spans)) if spans else (0.0, 1.0)
+    n_fail = 0
+    for i, tr in enumerate(signals):
+        inner = outer[i // cols, i % cols].subgridspec(2, 1, height_ratios=(2, 1), hspace=0.06)
+        ax, dax = fig.add_subplot(inner[0]), fig.add_subplot(inner[1])
+        unit = tr.unit or "-"
+        ok = tr.verdict.passed
+        n_fail += not ok
+        colour = "black" if ok else C["vermillion"]
+        ax.set_title(f"{tr.signal}: {'PASS' if ok else 'FAIL'}", fontsize=8.5, pad=3,
+                     color=colour, loc="left", y=1.0)
+        # the worst margin in the title line: it never covers the curves
+        ax.set_title(_margin_text(tr), fontsize=6.5, pad=3, color=colour, loc="right", y=1.0)
+        ax.set_ylabel(f"{tr.signal} [{unit}]", fontsize=7)
+        dax.set_ylabel(f"Δ [{unit}]", fontsize=7)
+        _fixed_labels((ax, dax), 0.5)
+        for a in (ax, dax):
+            a.tick_params(labelsize=6.5)
+            a.grid(True, alpha=0.3)
+            a.yaxis.set_major_locator(MaxNLocator(nbins=3 if a is dax else 4))
+            a.xaxis.set_label_coords(0.5, -0.45)  # set: not searched for on every draw
+        bottom = i + cols >= n  # the last panel of its column: time labels
+        v = tr.view
+        _time_axes((ax, dax), (float(v.t[0]), float(v.t[-1])) if v is not None and v.t.size
+                   else t_all, 6, label_last=bottom)
+        if bottom:
+            dax.set_xlabel("time [s]", fontsize=7.5)
+        if v is None or not v.t.size:
+            ax.text(0.5, 0.5, "nothing to draw", transform=ax.transAxes, ha="center",
+                    va="center", color="0.4", fontsize=8)
+            continue
+        ax.fill_between(v.t, v.lower, v.upper, color=C["sky"], alpha=0.35, lw=0,
+                        label="tube", zorder=1)
+        ax.plot(*decimate(v.t, v.baseline), color=C["black"], lw=0.9, ls=(0, (4, 2)),
+                label="baseline", zorder=2)
+        ax.plot(*decimate(v.t, v.y), color=C["blue"], lw=1.1, label="result", zorder=3)
+        dax.fill_between(v.t, v.lower - v.baseline, v.upper - v.baseline, color=C["sky"],
+                         alpha=0.35, lw=0, zorder=1)
+        dax.axhline(0.0, color=C["black"], lw=0.7, ls=(0, (4, 2)), zorder=2)
+        dax.plot(*decimate(v.t, v.y - v.baseline), color=C["blue"], lw=1.0, zorder=3)
+        out = v.excess > 0
+        if out.any():
+            ax.plot(v.t[out], v.y[out], ls="none", marker=".", ms=3, color=C["vermillion"],
+                    label="outside the tube", zorder=4)
+            dax.plot(v.t[out], (v.y - v.baseline)[out], ls="none", marker=".", ms=3,
+                     color=C["vermillion"], zorder=4)
+        if math.isfinite(tr.worst_time) and math.isfinite(tr.worst_value):
+            k = int(np.argmin(np.abs(v.t - tr.worst_time)))
+            colour, marker = ((C["green"], "D") if tr.worst_margin >= 0
+                              else (C["vermillion"], "X"))
+            for a, y in ((ax, tr.worst_value), (dax, tr.worst_value - v.baseline[k])):
+                a.plot([tr.worst_time], [y], ls="none", marker=marker, ms=6, color=colour,
+                       mec="black", mew=0.7, zorder=6)
+            d = v.y - v.baseline
+            lo = min(float(np.nanmin(v.lower - v.baseline)), float(np.nanmin(d)))
+            hi = max(float(np.nanmax(v.upper - v.baseline)), float(np.nanmax(d)))
+            pad = 0.15 * (hi - lo) if hi > lo else 1.0
+            dax.set_ylim(lo - pad, hi + pad)
+        elif math.isfinite(tr.worst_time):  # a NaN sample: no value to mark, its instant
+            for a in (ax, dax):
+                a.axvline(tr.worst_time, color=C["vermillion"], lw=1.0, ls=":", zorder=6)
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    legend = [(Patch(color=C["sky"], alpha=0.45, lw=0), "tube (baseline ± tolerance)"),
+              (Line2D([], [], color=C["black"], lw=0.9, ls=(0, (4, 2))), "baseline"),
+              (Line2D([], [], color=C["blue"], lw=1.1), "result (Δ = result − baseline)"),
+              (Line2D([], [], ls="none", marker="D", ms=6, color=C["green"], mec="black"),
+               "smallest margin (inside)"),
+              (Line2D([], [], ls="none", marker="X", ms=6, color=C["vermillion"],
+                      mec="black"), "largest violation"),
+              (Line2D([], [], ls="none", marker=".", ms=5, color=C["vermillion"]),
+               "outside the tube")]
+    fig.legend(*zip(*legend, strict=True), loc="upper center", ncol=6, fontsize=7.5,
+               frameon=False, bbox_to_anchor=(0.5, 1 - 0.32 / (2.35 * rows + 0.9)))
+    fig.suptitle(f"regression of {scenario}: {n - n_fail} of {n} signals inside their tubes",
+                 fontsize=10, y=1 - 0.06 / (2.35 * rows + 0.9), va="top")
+    return fig
