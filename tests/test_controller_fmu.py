@@ -244,15 +244,24 @@ def test_portmap_fits_the_fmu_and_the_horizon(fmu_path) -> None:
 
 
 def test_runs_in_a_generic_importer(fmu_path) -> None:
-    """fmpy.simulate_fmu (FMPy's own master, not the harness) drives the FMU at Ts_ctrl."""
+    """fmpy.simulate_fmu (FMPy's own master, not the harness) drives the FMU at Ts_ctrl and
+    gets exactly the Python reference's outputs (inputs given at every step, so that FMPy's
+    linear interpolation between rows reproduces the sequence; measured difference 0)."""
     import fmpy
 
     names = step.input_names(P.N)
-    rows = [tuple([t] + [sweep(int(round(t / DT)), names)[n] for n in names])
-            for t in (0.0, 1.0, 2.0, 3.0)]
-    signals = np.array(rows, dtype=[("time", float)] + [(n, float) for n in names])
+    n = round(3.0 / DT)
+    rows = [tuple([k * DT] + [sweep(k, names)[nm] for nm in names]) for k in range(n + 1)]
+    signals = np.array(rows, dtype=[("time", float)] + [(nm, float) for nm in names])
+    out = ["T_assist", "LoSA", "mpc_status"]
     res = fmpy.simulate_fmu(str(fmu_path), stop_time=3.0, output_interval=DT, input=signals,
-                            output=["T_assist", "LoSA", "mpc_status"])
-    assert len(res) == round(3.0 / DT) + 1
-    assert np.all(np.isfinite(res["T_assist"])) and np.all(res["mpc_status"] == 0)
-    assert np.abs(res["T_assist"]).max() > 0.1 and np.abs(res["T_assist"]).max() <= 15.0
+                            output=out)
+    ref = ControllerReference()
+    expected = [ref.initialize(sweep(0, names))] + [ref.step(sweep(k, names), DT)
+                                                    for k in range(n)]
+    assert len(res) == n + 1
+    for name in out:
+        np.testing.assert_array_equal(res[name], [y[name] for y in expected], err_msg=name)
+    # a sequence that does something: torque applied, authority shared (|T_assist| <= 15, the
+    # controller's own clip, could not fail and is not asserted)
+    assert np.abs(res["T_assist"]).max() > 0.1 and res["LoSA"].min() < 0.5

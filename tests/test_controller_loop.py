@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_mpc import np_steady_torque
 
 from controller.params import load_params
 from harness.commands.bench_mpc import lane_keeping_loop
@@ -33,11 +34,21 @@ def test_lane_keeping_on_500m_curve_at_20mps(fmus) -> None:
     assert np.abs(e_y[settled]).max() < 0.1
     assert np.abs(e_y).max() < 0.3  # in lane during the entry transient too
     assert np.all(res["mpc_status"] == 0)
-    assert np.abs(res["T_assist"]).max() <= 15.0
     # really on the curve, really steering against the aligning torque
     assert res["kappa"][-1] == pytest.approx(1 / 500)
-    assert res["T_assist"][-1] > 0.5 and res["theta"][-1] > 0.05
+    assert res["theta"][-1] > 0.05
     assert abs(res["vx"][-1] - 20.0) < 0.5
+    # the torque that holds the arc (measured 1.975 N m; far from the 15 N m clip, which an
+    # upper bound of 15 could not test): the column at rest balances the aligning torque, and
+    # the linear model's steady-state torque (2.06 N m) predicts it within the plant mismatch
+    # (Pacejka tyres vs linear, measured 4 %)
+    T, T_end = res["T_assist"], float(res["T_assist"][-1])
+    assert abs(res["omega"][-1]) < 1e-3
+    assert T_end == pytest.approx(-res["T_align"][-1], rel=1e-3)
+    assert T_end == pytest.approx(np_steady_torque(res["vx"][-1], 1 / 500, P.model), rel=0.1)
+    # entering through the clothoid needs no more than the arc's torque (measured peak 0.2 %
+    # above it): no overshoot, no saturation
+    assert np.abs(T).max() <= 1.05 * T_end
 
 
 def test_large_initial_offset_recovers_with_bounds_active(fmus) -> None:

@@ -192,7 +192,12 @@ def test_torque_bound_active_matches_bounded_least_squares(fns) -> None:
     assert y["mpc_status"] == 0
     assert np.isclose(np.abs(U).max(), T_max, atol=1e-9)  # bound active
     np.testing.assert_allclose(U, bounded, rtol=0, atol=1e-6)
-    assert abs(y["T_assist"]) <= T_max + 1e-12
+    # the applied torque is the QP's first move, at the bound, shared by LoSA (eq. of
+    # controller/step.py: LoSA T_mpc + T_loha, here 0.97 x 15 = 14.55 N m, inside the clip;
+    # |T_assist| <= T_max alone could not fail, the output is saturated at T_max)
+    assert y["T_mpc"] == pytest.approx(U[0], abs=1e-9) and abs(U[0]) == pytest.approx(T_max)
+    assert y["T_assist"] == pytest.approx(y["LoSA"] * y["T_mpc"] + y["T_loha"], abs=1e-12)
+    assert 0.5 < y["LoSA"] < 1.0  # so the composition is tested, not T_mpc passed through
 
 
 def test_rate_bound_limits_first_move(fns) -> None:

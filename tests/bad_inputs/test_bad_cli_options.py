@@ -3,7 +3,10 @@ before any simulation (and before anything is written)."""
 
 from __future__ import annotations
 
-import os
+import contextlib
+import shutil
+import subprocess
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -115,17 +118,46 @@ def test_bad_out_folder(scmil, tmp_path: Path, make, names: tuple[str, ...], com
     scmil.error(*args, "--out", out, names=(f"--out {out}", *names))
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root may write into a read-only folder")
+def _can_create_in(folder: Path) -> bool:
+    try:
+        (folder / ".probe").touch()
+    except OSError:
+        return False
+    (folder / ".probe").unlink()
+    return True
+
+
+@contextlib.contextmanager
+def _unwritable_folder(tmp_path: Path) -> Iterator[Path]:
+    """An existing folder nobody, root included, can create files in: one without write
+    permission; as root (CI) one made immutable (``chattr +i``, which binds root too) or, where
+    the file system or the container refuses that, a procfs folder."""
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    folder.chmod(0o500)
+    immutable = False
+    try:
+        if _can_create_in(folder) and shutil.which("chattr"):  # root ignores the mode bits
+            immutable = subprocess.run(["chattr", "+i", str(folder)],
+                                       capture_output=True).returncode == 0
+        if not immutable and _can_create_in(folder):
+            folder = Path("/proc/self")  # exists; procfs lets nobody create a file in it
+        assert not _can_create_in(folder), f"{folder}: still writable, the test proves nothing"
+        yield folder
+    finally:
+        if immutable:
+            subprocess.run(["chattr", "-i", str(tmp_path / "ro")], check=True)
+        (tmp_path / "ro").chmod(0o700)
+
+
 def test_out_folder_without_write_permission(scmil, tmp_path: Path) -> None:
-    out = tmp_path / "ro"
-    out.mkdir()
-    out.chmod(0o500)
+    """An existing --out folder files cannot be created in: refused before the run, as root
+    too."""
     sc = tmp_path / "sc.toml"
     sc.write_text(SCENARIO)
-    try:
-        scmil.error("run", sc, "--out", out, names=(f"--out {out}", "not writable"))
-    finally:
-        out.chmod(0o700)
+    with _unwritable_folder(tmp_path) as out:
+        err = scmil.error("run", sc, "--out", out, names=(f"--out {out}", "not writable"))
+    assert err.startswith(f"scmil: error: --out {out}: folder is not writable: "), err
 
 
 # scmil run SCENARIO <options>
