@@ -13,10 +13,13 @@ Exit status: 0 every signal inside its tube, 1 some signal deviates (named), 2 b
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +28,7 @@ from scipy.ndimage import maximum_filter1d, minimum_filter1d
 from harness.errors import UserError
 from harness.inputs import check_size, number, pair, read_toml, table
 from harness.outputs import atomic_path
+from reports.junit import NOT_MEASURED, Case, Suite, write_junit
 from reports.results import ResultsError, scenario_folders
 from reports.timeseries import Series, TimeSeriesError, read_timeseries, resample
 
@@ -34,6 +38,8 @@ _TOL_KEYS = {"abs", "rel", "time", "clip", "unit", "why"}
 MAX_RATE_HZ = 10_000.0
 MIN_TIME_TOL = 1e-4  # s: a non-zero time tolerance below this would need a huge tube grid
 MAX_TIME_TOL = 60.0  # s
+#: JUnit suite (and class) name of a scenario's signals: ``scmil.regression.<stem>``
+JUNIT_PREFIX = "scmil.regression."
 
 
 class RegressError(UserError):
@@ -158,6 +164,7 @@ class SignalVerdict:
     time_tol: float = 0.0
     unit: str = ""
     reason: str = ""
+    time_s: float | None = None  # s the comparison took (compare_scenario measures it)
 
     def line(self) -> str:
         u = f" {self.unit}" if self.unit else ""
@@ -263,8 +270,10 @@ def compare_scenario(stem: str, result: Series, base: Series, tols: Tolerances
             out.append(SignalVerdict(scenario=stem, signal=name, passed=False, unit=tol.unit,
                                      reason="signal not in the results time series"))
             continue
-        out.append(compare_signal(stem, name, result["time"], result[name], base["time"],
-                                  base[name], tol))
+        t0 = time.perf_counter()
+        v = compare_signal(stem, name, result["time"], result[name], base["time"],
+                           base[name], tol)
+        out.append(dataclasses.replace(v, time_s=time.perf_counter() - t0))
     return out
 
 
@@ -287,13 +296,35 @@ def regress(results_dir: str | Path, baselines: str | Path = REPO_BASELINES,
     return verdicts
 
 
-def _write_junit(path: Path, verdicts: Mapping[str, list[SignalVerdict]]) -> None:
-    from reports.junit import Case, Suite, write_junit
+def junit_case(v: SignalVerdict, classname: str) -> Case:
+    """One signal's verdict as a JUnit case: the numbers with their units in the message, its
+    own comparison time (0 with a ``time`` property when it was not measured)."""
+    u = f" {v.unit}" if v.unit else ""
+    tube_text = f"tube ±{v.width:.4g}{u}, ±{v.time_tol:g} s"
+    props = {"unit": v.unit or "—", "tube": tube_text}
+    if not v.reason:  # compared sample by sample
+        props["max_deviation"] = f"{v.max_deviation:.4g}{u}"
+    if v.time_s is None:
+        props["time"] = NOT_MEASURED
+    if v.reason:
+        msg = v.reason
+    elif v.passed:
+        msg = f"inside its tube: max |result − baseline| {v.max_deviation:.4g}{u} ({tube_text})"
+    else:
+        msg = (f"{v.n_outside} of {v.n_samples} samples outside the tube ({tube_text}); worst "
+               f"{v.worst_excess:.4g}{u} outside at t = {v.worst_time:.2f} s; max |result − "
+               f"baseline| {v.max_deviation:.4g}{u}")
+    return Case(name=v.signal, classname=classname, status="pass" if v.passed else "fail",
+                message="" if v.passed else msg, details=msg, time=v.time_s or 0.0,
+                properties=props, output=f"{v.scenario} {v.signal}: {msg}")
 
-    suites = [Suite(name=f"regress.{stem}", cases=[
-        Case(name=v.signal, classname=f"scmil.regress.{stem}",
-             status="pass" if v.passed else "fail", message=v.line().strip(),
-             details=v.line().strip()) for v in vs]) for stem, vs in verdicts.items()]
+
+def _write_junit(path: Path, verdicts: Mapping[str, list[SignalVerdict]],
+                 started: str | None = None) -> None:
+    """``started``: when the comparison began (ISO 8601), every suite's timestamp."""
+    suites = [Suite(name=f"{JUNIT_PREFIX}{stem}",
+                    cases=[junit_case(v, f"{JUNIT_PREFIX}{stem}") for v in vs],
+                    timestamp=started) for stem, vs in verdicts.items()]
     with atomic_path(path) as tmp:
         write_junit(tmp, suites, name="scmil regress")
 
@@ -321,6 +352,7 @@ def main(argv: list[str] | None = None) -> int:
             raise RegressError("is a folder; give the JUnit XML file to write",
                                where=f"--junit {args.junit}")
         prepare_out_dir(args.junit.parent, "--junit")
+    started = datetime.now(UTC).isoformat(timespec="seconds")
     verdicts = regress(args.results, args.baselines, args.tolerances)
     failed: dict[str, list[str]] = {}
     for stem, vs in verdicts.items():
@@ -332,7 +364,7 @@ def main(argv: list[str] | None = None) -> int:
         if bad:
             failed[stem] = bad
     if args.junit:
-        _write_junit(args.junit, verdicts)
+        _write_junit(args.junit, verdicts, started)
     if failed:
         names = "; ".join(f"{stem}: {', '.join(sig)}" for stem, sig in failed.items())
         print(f"regress: FAIL, deviating signals: {names}")
@@ -344,3 +376,89 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+# --- read-only view of the comparison, for plots (reports.figures.plot_regression) ---------
+
+
+@dataclass(frozen=True)
+class TubeView:
+    """The comparison :func:`compare_signal` makes, sample by sample (clipped as compared):
+    the result ``y`` at ``t`` (its samples inside the baseline's span), the baseline, the tube
+    edges and ``excess`` = max(lower - y, y - upper): > 0 outside the tube by that much,
+    <= 0 inside, where -excess is the distance to the nearer edge."""
+
+    t: np.ndarray
+    y: np.ndarray
+    baseline: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    excess: np.ndarray
+
+
+def tube_view(t: np.ndarray, y: np.ndarray, t_ref: np.ndarray, y_ref: np.ndarray,
+              tol: Tolerance) -> TubeView:
+    """The samples, tube and excess of ``compare_signal`` (same steps, no verdict)."""
+    t = np.asarray(t, dtype=float)
+    y, y_ref = _prepare(y, tol), _prepare(y_ref, tol)
+    t_band, lo, hi = tube(t_ref, y_ref, tol)
+    m = (t >= t_band[0]) & (t <= t_band[-1])
+    t_in, y_in = t[m], y[m]
+    lo_i, hi_i = np.interp(t_in, t_band, lo), np.interp(t_in, t_band, hi)
+    excess = np.where(~np.isfinite(y_in), np.inf, np.maximum(lo_i - y_in, y_in - hi_i))
+    return TubeView(t=t_in, y=y_in, baseline=np.interp(t_in, t_ref, y_ref), lower=lo_i,
+                    upper=hi_i, excess=excess)
+
+
+@dataclass(frozen=True)
+class RegressionTrace:
+    """One signal of one scenario against its baseline: ``verdict`` is regress's own
+    (:func:`compare_scenario`), ``view`` what it compared (None: the signal is not in the
+    results). The worst margin is the sample of the largest ``excess``: ``worst_margin`` > 0
+    is the smallest distance to the tube edge of a signal inside it, < 0 the largest
+    violation; ``worst_value`` the result there (signal units)."""
+
+    scenario: str
+    signal: str
+    unit: str
+    verdict: SignalVerdict
+    view: TubeView | None
+    worst_time: float = math.nan
+    worst_margin: float = math.nan
+    worst_value: float = math.nan
+
+
+def scenario_traces(stem: str, result: Series, base: Series, tols: Tolerances
+                    ) -> list[RegressionTrace]:
+    """:class:`RegressionTrace` per signal of the tolerances file, in its order."""
+    verdicts = compare_scenario(stem, result, base, tols)
+    sampled = downsample(result, tols, [s for s in tols.signals if s in result])
+    out = []
+    for v in verdicts:
+        tol = tols.signals[v.signal]
+        if v.signal not in sampled:
+            out.append(RegressionTrace(stem, v.signal, tol.unit, v, None))
+            continue
+        view = tube_view(sampled["time"], sampled[v.signal], base["time"], base[v.signal], tol)
+        worst = {}
+        if view.excess.size and not np.all(np.isnan(view.excess)):
+            k = int(np.nanargmax(view.excess))  # the whole series: never the decimated one
+            worst = dict(worst_time=float(view.t[k]), worst_margin=float(-view.excess[k]),
+                         worst_value=float(view.y[k]))
+        out.append(RegressionTrace(stem, v.signal, tol.unit, v, view, **worst))
+    return out
+
+
+def regression_traces(results_dir: str | Path, baselines: str | Path = REPO_BASELINES,
+                      tolerances: str | Path | None = None) -> dict[str, list[RegressionTrace]]:
+    """:func:`scenario_traces` of every scenario in ``results_dir`` that has a baseline (a
+    scenario without one has nothing to draw; ``regress`` reports it)."""
+    baselines = Path(baselines)
+    tols = load_tolerances(tolerances or baselines / "tolerances.toml")
+    out: dict[str, list[RegressionTrace]] = {}
+    for folder in scenario_folders(results_dir):
+        bpath, csv = baseline_path(baselines, folder.name), folder / "timeseries.csv"
+        if bpath.is_file() and csv.is_file():
+            out[folder.name] = scenario_traces(folder.name, read_timeseries(csv),
+                                               read_baseline(bpath, tols), tols)
+    return out
