@@ -24,7 +24,7 @@ SCENARIOS := overtake_high_risk overtake_low_risk overtake_return overtake_low_r
 run: setup
 	$(BIN)/scmil build
 	status=0; $(BIN)/scmil run $(SCENARIOS) --out $(OUT) || status=$$?; \
-	$(BIN)/scmil validate --out $(OUT)/validation || { s=$$?; [ $$status -ne 0 ] || status=$$s; }; \
+	$(BIN)/scmil validate --out $(OUT)/validation --results $(OUT) || { s=$$?; [ $$status -ne 0 ] || status=$$s; }; \
 	$(BIN)/scmil regress $(OUT) --junit $(OUT)/regress.xml || { s=$$?; [ $$status -ne 0 ] || status=$$s; }; \
 	$(BIN)/scmil report $(OUT) --pdf && exit $$status
 

@@ -14,13 +14,12 @@ from pathlib import Path
 from typing import Any
 
 from harness.errors import UserError
-from harness.inputs import finite_signals, read_json
+from harness.inputs import finite_signals, read_json, sha256_file
 from harness.outputs import active_writer
 from reports.requirements import (
+    DEFAULT_CATALOGUE,
     Requirement,
     Verdict,
-    evaluate,
-    ids_for_scenario,
     load_catalogue,
     lookup,
 )
@@ -41,10 +40,13 @@ class ScenarioResult:
     stem: str
     folder: Path
     metrics: dict[str, float]
-    recorded: list[Verdict]  # as judged at run time (metrics.json)
-    verdicts: list[Verdict]  # judged now against the catalogue
+    #: the verdicts of the one judge, as the run recorded them (metrics.json): every output
+    #: shows these; nothing re-judges them
+    verdicts: list[Verdict]
     run: dict[str, Any]
     notes: list[str] = field(default_factory=list)
+    #: metrics.json ``judged_with`` (catalogue and deviation register hashes, date)
+    judged_with: dict[str, Any] | None = None
     #: a non-finite value in the recorded signals (named, with its first time): never a pass
     series_error: str | None = None
 
@@ -60,10 +62,22 @@ class ScenarioResult:
         return self.series_error
 
     @property
+    def recorded(self) -> list[Verdict]:  # the name older callers use
+        return self.verdicts
+
+    @property
+    def status(self) -> str:
+        """``pass`` / ``accepted`` / ``fail`` (:func:`reports.judge.scenario_status`); a run
+        that did not complete, or whose series holds a non-finite value, never passes."""
+        from reports.judge import scenario_status
+
+        return scenario_status(self.verdicts, self.run_error is None)
+
+    @property
     def passed(self) -> bool:
-        """Every requirement met *and* the run completed: verdicts on a partial time series of
-        an aborted run never make a pass."""
-        return self.run_error is None and all(v.passed for v in self.verdicts)
+        """Not failed: every requirement met or covered by an accepted deviation, and the run
+        completed (verdicts on a partial time series never make a pass)."""
+        return self.status != "fail"
 
 
 def scenario_folders(results_dir: str | Path) -> list[Path]:
@@ -90,9 +104,9 @@ def _read_json(path: Path) -> dict[str, Any]:
     return read_json(path, "results file", ResultsError)
 
 
-def _read_metrics(path: Path) -> tuple[dict[str, float], list[Verdict]]:
+def _read_metrics(path: Path) -> tuple[dict[str, float], list[Verdict], dict[str, Any] | None]:
     data = _read_json(path)
-    for key in ("scenario", "metrics", "verdicts", "passed"):
+    for key in ("scenario", "metrics", "verdicts"):
         if key not in data:
             raise ResultsError(f"{path}: missing key {key!r}")
     if not isinstance(data["metrics"], dict):
@@ -115,15 +129,17 @@ def _read_metrics(path: Path) -> tuple[dict[str, float], list[Verdict]]:
             verdicts.append(Verdict.from_dict(v, where=f"{path}: verdicts[{i}]"))
         except (TypeError, ValueError) as exc:
             raise ResultsError(str(exc) if str(path) in str(exc) else f"{path}: {exc}") from None
-    return metrics, verdicts
+    jw = data.get("judged_with")
+    return metrics, verdicts, jw if isinstance(jw, dict) else None
 
 
 def load_scenario(folder: str | Path, catalogue: Mapping[str, Requirement] | None = None
                   ) -> ScenarioResult:
     """One scenario folder, checked, with its verdicts judged against ``catalogue``.
 
-    The requirements are those the run judged plus every catalogue entry written for this
-    scenario (stem); an ID the catalogue does not know is an error naming the file.
+    Its verdicts are those the run's judge recorded (nothing is judged again here); an ID the
+    catalogue does not know is an error naming the file, and a catalogue entry for this
+    scenario that the run did not judge, or a catalogue changed since, is a note.
     """
     folder = Path(folder)
     missing = [f for f in REQUIRED_FILES if not (folder / f).exists()]
@@ -137,33 +153,35 @@ def load_scenario(folder: str | Path, catalogue: Mapping[str, Requirement] | Non
         series_error = None
     except ResultsError as exc:
         series_error = str(exc)
-    metrics, recorded = _read_metrics(folder / "metrics.json")
+    metrics, verdicts, judged_with = _read_metrics(folder / "metrics.json")
     run = _read_json(folder / "run.json")
     cat = load_catalogue() if catalogue is None else catalogue
-    ids = [v.id for v in recorded]
     try:
-        lookup(ids, cat)
+        lookup([v.id for v in verdicts], cat)
     except KeyError as exc:
         raise ResultsError(f"{folder / 'metrics.json'}: {exc}") from None
-    ids += [i for i in ids_for_scenario(folder.name, cat) if i not in ids]
-    verdicts = evaluate(ids, metrics, cat)
     notes = []
     if run.get("completed") is False or run.get("error"):
         notes.append(f"the run did not complete: {run.get('error') or 'no reason recorded'}; "
-                     "the verdicts judge the partial time series")
-    by_id = {v.id: v for v in recorded}
-    for v in verdicts:
-        old = by_id.get(v.id)
-        if old is None:
-            notes.append(f"{v.id} is in the catalogue for this scenario but was not judged by "
-                         "the run; judged here from the recorded metrics")
-        elif old.passed != v.passed or old.limit != v.limit or old.op != v.op:
-            notes.append(f"{v.id}: the run recorded {'pass' if old.passed else 'fail'} against "
-                         f"{old.limit_text()}; the current catalogue says {v.limit_text()}")
+                     "no verdict of its partial series is a pass")
+    judged = {v.id for v in verdicts}
+    missing = [r.id for r in cat.values() if r.scenario == folder.name and r.id not in judged]
+    if missing:
+        notes.append(f"the catalogue has {', '.join(missing)} for this scenario, which the run "
+                     "did not judge (results older than the catalogue): re-run it")
+    cur = sha256_file(DEFAULT_CATALOGUE)
+    if judged_with is None:
+        notes.append("metrics.json does not say what it was judged with (results written "
+                     "before the one judge): re-run the scenario")
+    elif judged_with.get("catalogue_sha256") not in (None, cur):
+        notes.append("judged with another version of the requirements catalogue (sha256 "
+                     f"{str(judged_with.get('catalogue_sha256'))[:12]}, now {cur[:12]}): "
+                     "re-run the scenario to judge it with this one")
     if series_error:
         notes.append(series_error)
-    return ScenarioResult(stem=folder.name, folder=folder, metrics=metrics, recorded=recorded,
-                          verdicts=verdicts, run=run, notes=notes, series_error=series_error)
+    return ScenarioResult(stem=folder.name, folder=folder, metrics=metrics, verdicts=verdicts,
+                          run=run, notes=notes, series_error=series_error,
+                          judged_with=judged_with)
 
 
 def load_results(results_dir: str | Path, catalogue: Mapping[str, Requirement] | None = None

@@ -36,8 +36,15 @@ class TraceRow:
     measured: str
     t_extreme: str
     limit: str
-    status: str  # pass | fail | n/a
+    status: str  # pass | fail | not_evaluable | deviation | n/a (the run's own row)
     reason: str = ""
+    kind: str = ""
+    margin: str = "—"
+    deviation: str = ""
+    #: the independent monitor: "STL ρ = +0.72 N·m (agrees)", "second implementation ..."
+    monitor: str = "—"
+    monitor_agrees: bool | None = None
+    status_text: str = ""
 
     def to_dict(self) -> dict[str, str]:
         return dict(vars(self))
@@ -59,13 +66,34 @@ def _source(req: Requirement | None, extra: Mapping[str, Any]) -> tuple[str, str
     return str(src), str(why)
 
 
-def window_text(tr: MetricTrace | None) -> str:
+def window_text(tr: MetricTrace | tuple[float, float] | None) -> str:
     if tr is None:
         return "—"
-    a, b = tr.window
+    a, b = tr if isinstance(tr, tuple) else tr.window
     if math.isnan(a):
         return "— (event did not happen)"
     return f"{a:.2f} – {b:.2f} s"
+
+
+def monitor_text(v: Verdict) -> str:
+    """The independent monitor of a verdict in one line (value, unit, agreement)."""
+    mon = v.monitor or {}
+    method = mon.get("method")
+    agree = {True: "agrees", False: "DISAGREES", None: "n/a"}[mon.get("agrees")]
+    unit = f" {v.unit}" if v.unit else ""
+    if method == "stl":
+        rob = mon.get("robustness")
+        if rob is None or (isinstance(rob, float) and math.isnan(rob)):
+            return f"STL not evaluable: {mon.get('note') or 'no value'} ({agree})"
+        if isinstance(rob, str):  # "inf" / "-inf" from JSON
+            return f"STL ρ = {rob} ({agree})"
+        return f"STL ρ = {rob:+.4g} ({agree})"
+    if method == "second implementation":
+        val = mon.get("value")
+        shown = "not evaluable" if val is None or (isinstance(val, float) and math.isnan(val)) \
+            else f"{val:.4g}{unit}"
+        return f"{mon.get('implementation')}: {shown} ({agree})"
+    return f"none: {mon.get('note') or 'not recorded'}"
 
 
 def trace_rows(verdicts: list[Verdict], traces: Mapping[str, MetricTrace], scenario: str,
@@ -76,12 +104,16 @@ def trace_rows(verdicts: list[Verdict], traces: Mapping[str, MetricTrace], scena
         tr = traces.get(v.metric)
         src, why = _source(catalogue.get(v.id), extras.get(v.id, {}))
         sigs = tr.signals if tr else METRIC_SIGNALS.get(v.metric, ())
+        window = v.window if v.window is not None else (tr.window if tr else None)
+        instant = v.t_instant if v.window is not None else (tr.t_extreme if tr else None)
         rows.append(TraceRow(
             id=v.id, text=v.text, source=src, rationale=why, scenario=scenario,
-            signals=", ".join(sigs) or "—", window=window_text(tr), metric=v.metric,
+            signals=", ".join(sigs) or "—", window=window_text(window), metric=v.metric,
             measured=v.measured_text(),
-            t_extreme=f"{tr.t_extreme:.2f} s" if tr and tr.t_extreme is not None else "—",
-            limit=v.limit_text(), status="pass" if v.passed else "fail", reason=v.reason))
+            t_extreme=f"{instant:.2f} s" if instant is not None else "—",
+            limit=v.limit_text(), status=v.status, reason=v.reason, kind=v.kind,
+            margin=v.margin_text(), deviation=v.deviation or "", monitor=monitor_text(v),
+            monitor_agrees=(v.monitor or {}).get("agrees"), status_text=v.status_text()))
     return rows
 
 

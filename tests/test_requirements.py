@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from reports.requirements import (
+    KINDS,
     CatalogueError,
     UnknownRequirementError,
     Verdict,
@@ -34,11 +35,15 @@ def test_shipped_catalogue_loads_and_is_consistent() -> None:
     assert all(req.check(req.paper) for req in paper.values())
     assert cat["S1-AY"].limit == (4.0, 6.0) and cat["S2-AY"].limit == (1.5, 2.5)
     assert cat["S1-TASSIST-PEAK"].limit == (8.5, 11.5) and cat["S2-TDRIVER"].limit == (4.0, 6.0)
-    # MPC feasibility and solve time are judged in every scenario of the paper + lane keeping
+    # MPC feasibility and solve time are judged in every scenario of the paper + lane keeping,
+    # the solve time on the maximum (the paper: "always"), as a timing requirement
     for stem in ("overtake_high_risk", "overtake_low_risk", "overtake_return", "lane_keep_curve",
                  "hands_off_lane_keep"):
-        metrics = {cat[i].metric for i in ids_for_scenario(stem, cat)}
-        assert {"mpc_failed_steps", "solve_cpu_time_p99"} <= metrics, stem
+        metrics = {cat[i].metric: cat[i] for i in ids_for_scenario(stem, cat)}
+        assert {"mpc_failed_steps", "solve_cpu_time_max"} <= set(metrics), stem
+        assert metrics["solve_cpu_time_max"].kind == "timing"
+    # every entry has a kind and an independent monitor (STL, or a second implementation)
+    assert all(req.kind in KINDS and (req.stl or req.independent) for req in cat.values())
 
 
 def _write(tmp_path: Path, body: str) -> Path:
@@ -56,6 +61,8 @@ metric = "losa_min"
 op = "<="
 limit = 1.0
 source = "project"
+kind = "functional"
+stl = "always(LoSA <= 1.0)"
 
 [[requirement]]
 id = "R-BT"
@@ -67,6 +74,8 @@ op = "between"
 limit = [8, 15]
 source = "paper, Fig. 4"
 paper = 10.0
+kind = "reproduction"
+stl = "(eventually(abs(T_assist) >= 8)) and (always(abs(T_assist) <= 15))"
 
 [[requirement]]
 id = "R-GT"
@@ -77,6 +86,8 @@ op = ">"
 limit = 0
 source = "paper, text"
 paper_note = "always positive"
+kind = "reproduction"
+independent = "driver_above_4"
 """
 
 
@@ -99,13 +110,15 @@ def test_evaluate_operators(tmp_path: Path, m1: float, m2: float, m3: float,
         assert (v.reason == "") == v.passed
 
 
-def test_missing_and_nan_metrics_fail_with_reason(tmp_path: Path) -> None:
+def test_missing_and_nan_metrics_are_not_evaluable_with_reason(tmp_path: Path) -> None:
     cat = load_catalogue(_write(tmp_path, GOOD))
     v_missing, v_nan, v_str = evaluate(["R-LE", "R-BT", "R-GT"],
                                        {"t_assist_abs_max": math.nan, "ay_abs_max": "oops"}, cat)
-    assert not v_missing.passed and "'losa_min' was not measured" in v_missing.reason
-    assert not v_nan.passed and "NaN" in v_nan.reason
-    assert not v_str.passed and "not a number" in v_str.reason
+    assert {v.status for v in (v_missing, v_nan, v_str)} == {"not_evaluable"}
+    assert not any(v.passed or v.ok for v in (v_missing, v_nan, v_str))
+    assert "'losa_min' was not measured" in v_missing.reason
+    assert "not evaluable" in v_nan.reason
+    assert "not a number" in v_str.reason
     # JSON-serialisable without NaN, and round-trips
     text = json.dumps([v.to_dict() for v in (v_missing, v_nan, v_str)], allow_nan=False)
     back = [Verdict.from_dict(d) for d in json.loads(text)]
@@ -162,5 +175,5 @@ def test_infinite_metric_fails_with_readable_reason(tmp_path: Path) -> None:
     # e.g. a rise time that was never reached is measured as +inf
     cat = load_catalogue(_write(tmp_path, GOOD))
     (v,) = evaluate(["R-LE"], {"losa_min": math.inf}, cat)
-    assert not v.passed and "measured inf" in v.reason
+    assert not v.passed and v.status == "fail" and "never reached (inf)" in v.reason
     assert json.loads(json.dumps(v.to_dict(), allow_nan=False))["measured"] is None

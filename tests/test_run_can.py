@@ -20,7 +20,7 @@ def _load(folder: Path) -> tuple[dict, dict, np.ndarray]:
 
 def test_high_risk_over_can_meets_its_requirements(built_fmus, tmp_path: Path) -> None:
     args = ["overtake_high_risk", "--no-progress", "--no-figure", "--out"]
-    main([*args, str(tmp_path / "can"), "--can-link"])
+    code_can = main([*args, str(tmp_path / "can"), "--can-link"])
     assert main([*args, str(tmp_path / "direct")]) == 0
     m_can, run_can, ts = _load(tmp_path / "can" / "overtake_high_risk")
     m_dir, run_dir, _ = _load(tmp_path / "direct" / "overtake_high_risk")
@@ -29,12 +29,17 @@ def test_high_risk_over_can_meets_its_requirements(built_fmus, tmp_path: Path) -
     assert run_can["parameters"]["SharedController"]["B_loha"] == 0.0
     assert "closed by the wheel" in run_can["link"]
     assert "wheel_damperT_assist" in ts.dtype.names  # (genfromtxt drops the ".")
-    # every requirement holds over the bus except two paper-tight bands, which the bus's
-    # extra 10-20 ms of latency moves just past their edge (measured 11.6 of 11.5 N·m, 1.63 of
-    # 1.5 rad/s); the released wheel stays damped (S1-DAMPING)
-    failed = {v["id"] for v in m_can["verdicts"] if not v["passed"]}
-    assert failed <= {"S1-TASSIST-PEAK", "S1-OMEGA-PEAK"}, failed
-    assert m_can["metrics"]["omega_abs_max_released"] <= 1.5 + 0.3
+    # over the bus the loop is judged like the direct one and its exit status follows the
+    # verdicts. Measured: the bus's extra 10-20 ms of latency moves two requirements past
+    # their limits, the paper's assist band (11.6 of 11.5 N·m: a reproduction band, not a
+    # safety limit) and the hands-off wheel rate (1.63 of 1.5 rad/s: a functional requirement,
+    # a real finding of the CAN link); both are named here so that a change shows
+    failed = {v["id"]: v for v in m_can["verdicts"] if v["status"] in ("fail", "not_evaluable")}
+    assert set(failed) == {"S1-TASSIST-PEAK", "S1-OMEGA-PEAK"}, {
+        k: v["reason"] for k, v in failed.items()}
+    assert code_can == 1 and m_can["status"] == "fail" and m_can["ok"] is False
+    assert failed["S1-TASSIST-PEAK"]["margin"] > -0.5  # N·m past the band's 11.5
+    assert failed["S1-OMEGA-PEAK"]["margin"] > -0.3  # rad/s past 1.5
     # frames flowed the whole run, none lost or corrupt, no fault ramp
     assert ts["can_rx_frames"][-1] > 2 * 28.0 / 0.01 * 0.95  # two wheel frames every 10 ms, 28 s
     assert ts["can_rx_errors"].max() == 0 and ts["can_fault"].max() == 0

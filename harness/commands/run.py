@@ -3,8 +3,9 @@
 Per scenario it writes ``DIR/<stem>/`` (see :mod:`harness.scenario.runner`). Before any run:
 every scenario is loaded (a bad one is printed and nothing runs, exit 2), stems must be plain
 names and unique, ``DIR`` is created and tested for writability and locked against a second
-writer. The exit status is 1 when a requirement fails or a run fails (its partial results are
-kept), 2 for a bad input (a scenario that cannot be built is reported and the others still
+writer. The exit status is 1 when a requirement (of the kinds of ``--gate``, default all) fails
+or is not evaluable, or a run fails (its partial results are kept); an accepted deviation does
+not fail it, 2 for a bad input (a scenario that cannot be built is reported and the others still
 run), 130 / 143 after Ctrl-C / SIGTERM (the interrupted run's partial results are written,
 ``completed: false``).
 """
@@ -27,6 +28,8 @@ from harness.inputs import check_file
 from harness.outputs import OutputError, OutputLock, plain_name, prepare_out_dir
 from harness.scenario.loader import Scenario, ScenarioError, load_scenario
 from harness.scenario.runner import FMU_MODELS, Placement, RunResult, add_baselines, run_scenario
+from reports.judge import scenario_status
+from reports.requirements import KINDS
 
 
 def _fmt(v: float | None) -> str:
@@ -49,6 +52,15 @@ def _model_paths(items: Sequence[str], option: str) -> dict[str, Path]:
             raise ConfigError(f"{option} {item!r}: {model} given twice")
         out[model] = check_file(path, "FMU" if option == "--fmu" else "port map", ConfigError)
     return out
+
+
+def _gate(text: str) -> tuple[str, ...]:
+    kinds = tuple(k.strip() for k in text.split(",") if k.strip())
+    bad = [k for k in kinds if k not in KINDS]
+    if not kinds or bad:
+        raise ConfigError(f"--gate {text!r}: expected a comma-separated list of "
+                          f"{', '.join(KINDS)}")
+    return kinds
 
 
 def _load_all(paths: Sequence[str]) -> list[Scenario] | None:
@@ -88,6 +100,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--can-link", action="store_true",
                     help="route wheel angle/rate/driver torque and the assist command through a "
                          "virtual CAN bus (DBC frames with counter + CRC, frame supervision)")
+    ap.add_argument("--gate", default=",".join(KINDS), metavar="KINDS",
+                    help="kinds of requirement the exit status follows, comma-separated (default "
+                         f"all: {','.join(KINDS)}); every verdict is judged and written "
+                         "whatever this says")
     add_placement_arguments(ap)  # out-of-process FMUs (issue 9)
     # --- HiL (harness/hil): options and their checks ---
     ap.add_argument("--hil", action="store_true",
@@ -97,6 +113,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="CAN configuration TOML for --hil (default harness/can/hil.toml: "
                          "python-can-remote on 127.0.0.1:54701)")
     args = ap.parse_args(argv)
+    args.gate = _gate(args.gate)
     if args.bus is not None and not args.hil:
         ap.error("--bus needs --hil")
     if args.hil and args.can_link:
@@ -152,7 +169,7 @@ def _run_all(args: argparse.Namespace, scenarios: list[Scenario], out: Path,
             _print_result(r)
             if hil is not None:
                 _print_hil(hil)
-            if not r.passed:
+            if scenario_status(r.verdicts, r.error is None, args.gate) == "fail":
                 status = max(status, 1)
         if STOP.signum is not None:
             add_baselines(results)
@@ -176,18 +193,27 @@ def _print_hil(hil: object) -> None:
 
 
 def _print_result(r: RunResult) -> None:
+    from reports.judge import scenario_status, status_word
+
     sc = r.scenario
-    mark = "PASS" if r.passed else ("STOPPED" if r.interrupted is not None else "FAIL")
-    print(f"{mark} {sc.stem}: {len(r.verdicts)} requirement(s), "
+    status = scenario_status(r.verdicts, r.error is None)
+    mark = status_word(status) if r.interrupted is None else "STOPPED"
+    devs = sorted({v.deviation for v in r.verdicts if v.deviation})
+    extra = f" ({', '.join(devs)})" if devs else ""
+    print(f"{mark}{extra} {sc.stem}: {len(r.verdicts)} requirement(s), "
           f"{r.sim_time:g} s simulated in {r.wall_time:.2f} s -> {r.out_dir}")
     for w in r.warnings:
         print(f"  warning: {w}")
     if r.error:
         print(f"  run failed: {r.error} (results up to then kept, run.json completed: false)")
     for v in r.verdicts:
-        flag = "ok  " if v.passed else "FAIL"
+        flag = {"pass": "ok  ", "fail": "FAIL", "not_evaluable": "N/E ",
+                "deviation": "DEV "}[v.status]
+        mon = v.monitor or {}
+        check = {True: "", False: "  [MONITOR DISAGREES]", None: ""}[mon.get("agrees")]
+        why = f"  {v.reason}" if v.status != "pass" else ""
         print(f"  {flag} {v.id:<18} {v.metric:<26} {_fmt(v.measured):>10}  "
-              f"(required {v.limit_text()})")
+              f"(required {v.limit_text()}){check}{why}")
 
 
 if __name__ == "__main__":

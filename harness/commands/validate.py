@@ -24,14 +24,21 @@ def main(argv: list[str] | None = None) -> int:
                     help="scenario run twice for the determinism check")
     ap.add_argument("--duration", type=float, default=None,
                     help="cut the determinism scenario to this many seconds (faster)")
+    ap.add_argument("--results", type=Path, default=None,
+                    help="a results folder of `scmil run`: check its verdicts (independent "
+                         "monitor, judged again from the recorded series)")
     args = ap.parse_args(argv)
     # inputs and the output folder checked before the (long) checks run
     load_scenario(args.scenario)
+    if args.results is not None:
+        from reports.results import scenario_folders
+
+        scenario_folders(args.results)  # missing / empty / being written: scmil: error
     if args.duration is not None:
         number(args.duration, "--duration", ConfigError, lo=0.0, lo_open=True, hi=3600.0,
                unit="s")
     prepare_out_dir(args.out)
-    sections = run_checks(args.scenario, args.duration)
+    sections = run_checks(args.scenario, args.duration, results=args.results)
     paths = write_validation(sections, args.out)
     for s in sections:
         c = s.counts

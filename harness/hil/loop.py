@@ -229,7 +229,7 @@ class HilSession:
             return metrics, verdicts, passed
         metrics = {**metrics, **extra}
         new = evaluate([DEADLINE_REQUIREMENT], extra)
-        return metrics, [*verdicts, *new], passed and all(v.passed for v in new)
+        return metrics, [*verdicts, *new], passed and all(v.ok for v in new)
 
     def write(self, out: str | Path) -> None:
         """The ``hil`` block of ``out/run.json``."""

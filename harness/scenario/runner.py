@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
-import math
 import platform
 import re
 import subprocess
@@ -43,7 +42,7 @@ from harness.world.risk import RiskUnit
 from harness.world.road import RoadUnit
 from harness.world.speed import SpeedUnit
 from harness.world.traffic import TrafficUnit
-from reports.metrics import compute_metrics, json_safe
+from reports.metrics import json_safe
 
 REPO = Path(__file__).resolve().parents[2]
 PLANT_UNITS = {"Vehicle": "vehicle", "Steering": "steering"}
@@ -199,11 +198,22 @@ def fmu_record(path: str | Path, unit: Any, isolated: bool) -> dict[str, Any]:
             "isolated": isolated, **_import_record(unit)}
 
 
+def cpu_model() -> str:
+    """The processor's model name (solve times are only meaningful with it)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text(encoding="utf-8").splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def provenance() -> dict[str, Any]:
     """Tool versions, platform, date and git state for run.json (every command that writes one)."""
     return {"versions": _versions(),
             "platform": {"system": platform.platform(), "python": sys.version.split()[0],
-                         "machine": platform.machine()},
+                         "machine": platform.machine(), "cpu": cpu_model()},
             "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
             "git": _git()}
 
@@ -454,20 +464,24 @@ def simulate_scenario(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     return series, built, error, wall
 
 
-def judge(sc: Scenario, series: Mapping[str, Any]) -> tuple[dict[str, float], list[Any], bool]:
-    """Metrics of a run and the verdicts of its requirements."""
-    from reports.requirements import evaluate
+def judge(sc: Scenario, series: Mapping[str, Any], complete: bool = True, monitor: bool = True,
+          kinds: tuple[str, ...] | None = None) -> tuple[dict[str, float], list[Any], bool]:
+    """Metrics of a run and the verdicts of its requirements, by the one judge
+    (:func:`reports.judge.judge_run`): the scenario's requirements plus every catalogue entry
+    written for its stem (only those of ``kinds`` when given: sweeps). The bool is the
+    scenario's gate (no verdict failed or not evaluable, the run complete);
+    ``monitor=False`` skips the independent monitor (sweeps)."""
+    from reports.judge import judge_run, scenario_ids
+    from reports.requirements import load_catalogue
 
-    if len(series.get("time", ())) < 2:
-        metrics: dict[str, float] = {}
-    else:
-        metrics = compute_metrics(series, lane_width=sc.lane_width, window=sc.metrics_window,
-                                  settle_time=sc.settle_time)
-    # a metric that never happened is inf ("never reached"); judge it as not met (NaN) so the
-    # verdict fails with a reason, while metrics.json keeps the run's own value (null)
-    judged = {k: (v if math.isfinite(v) else math.nan) for k, v in metrics.items()}
-    verdicts = evaluate(list(sc.requirements), judged)
-    return metrics, verdicts, all(v.passed for v in verdicts)
+    cat = load_catalogue()
+    ids = scenario_ids(sc.requirements, sc.stem, cat)
+    if kinds is not None:
+        ids = [i for i in ids if cat[i].kind in kinds]
+    metrics, _reasons, jd = judge_run(ids, series, scenario=sc.stem, lane_width=sc.lane_width,
+                                      window=sc.metrics_window, settle_time=sc.settle_time,
+                                      complete=complete, monitor=monitor)
+    return metrics, jd.verdicts, jd.ok
 
 
 def _git() -> dict[str, Any]:
@@ -540,8 +554,13 @@ def write_results(sc: Scenario, out: Path, series: Mapping[str, Any], built: Bui
         with atomic_path(out / "timeseries.csv") as tmp:
             write_timeseries(tmp, series)
         atomic_write_text(units_path(out / "timeseries.csv"), units_json(list(series), units))
-    doc = {"scenario": sc.stem, "name": sc.name, "metrics": json_safe(metrics),
-           "verdicts": [v.to_dict() for v in verdicts], "passed": passed, "error": error}
+    from reports.judge import judged_with, scenario_status
+
+    status = scenario_status(verdicts, error is None)
+    doc = {"scenario": sc.stem, "name": sc.name, "status": status, "ok": status != "fail",
+           "passed": status == "pass", "metrics": json_safe(metrics),
+           "verdicts": [v.to_dict() for v in verdicts], "error": error,
+           "judged_with": judged_with()}
     atomic_write_text(out / "metrics.json", json.dumps(doc, indent=2) + "\n")
     run = {
         "scenario": {"path": repo_relative(sc.path), "sha256": sha256_file(sc.path),
@@ -604,7 +623,7 @@ def run_scenario(sc: Scenario, out_root: Path | None, fmu_paths: Mapping[str, Pa
     finally:
         if bar is not None:
             bar.close()
-    metrics, verdicts, passed = judge(sc, series)
+    metrics, verdicts, passed = judge(sc, series, complete=error is None)
     if hil is not None:  # --- HiL: deadline figures join the metrics, HIL-DEADLINE verdict ---
         metrics, verdicts, passed = hil.judge(metrics, verdicts, passed)
     passed = passed and error is None

@@ -80,7 +80,7 @@ def _task(run: Run, spec: SweepSpec, keep: str, worst: int, token: str,
     return {"sweep": token, "isolate": dict(isolate), "fmu_timeout": fmu_timeout,
             "run_id": run.run_id, "index": run.index, "scenario": run.scenario,
             "values": dict(run.values), "data": run.data, "base_path": str(run.base_path),
-            "timeout": spec.timeout,
+            "timeout": spec.timeout, "judge": list(spec.judge),
             "series": keep, "worst": worst}
 
 

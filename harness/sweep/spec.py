@@ -145,6 +145,10 @@ class SweepSpec:
     thresholds: Mapping[str, float] = field(default_factory=dict)
     #: requirements the pass/fail map shows (empty: a run passes when all its requirements do)
     map_requirements: tuple[str, ...] = ()
+    #: kinds of requirement the runs are judged on (reports/requirements.py KINDS): by
+    #: default the functional ones, which must hold for every driver; the paper's
+    #: reproduction bands describe its one driver and are judged only when a sweep asks
+    judge: tuple[str, ...] = ("functional",)
     runs: list[Run] = field(default_factory=list)
     #: the unit-cube design of the sampled parameters (rows = points), for Sobol' analysis
     unit_points: np.ndarray | None = None
@@ -156,7 +160,7 @@ class SweepSpec:
             "scenarios": [p.stem for p in self.scenarios], "design": self.design,
             "samples": self.samples, "seed": self.seed, "pass_threshold": self.pass_threshold,
             "thresholds": dict(self.thresholds), "map": list(self.map_requirements),
-            "timeout": self.timeout, "runs": len(self.runs),
+            "judge": list(self.judge), "timeout": self.timeout, "runs": len(self.runs),
             "params": [{"name": p.name, "path": p.path, "also": list(p.also),
                         "values": list(p.values) if p.values is not None else None,
                         "distribution": p.distribution, "args": dict(p.args),
@@ -297,7 +301,7 @@ def load_sweep(path: str | Path, fmu_hashes: Mapping[str, str] | None = None) ->
     if not isinstance(sw, dict):
         raise SweepError(f"{path}: sweep: missing (required): a [sweep] table")
     allowed = {"name", "description", "scenarios", "design", "samples", "seed",
-               "pass_threshold", "thresholds", "map", "timeout"}
+               "pass_threshold", "thresholds", "map", "timeout", "judge"}
     bad = sorted(set(sw) - allowed)
     if bad:
         raise SweepError(f"{path}: sweep.{bad[0]}: unknown key; allowed: "
@@ -332,6 +336,19 @@ def load_sweep(path: str | Path, fmu_hashes: Mapping[str, str] | None = None) ->
     if unknown_ids:
         raise SweepError(f"{path}: sweep: unknown requirement ID {unknown_ids[0]!r} "
                          "(not in the catalogue)")
+    from reports.requirements import KINDS
+
+    kinds = sw.get("judge", ["functional"])
+    if (not isinstance(kinds, list) or not kinds
+            or not all(isinstance(k, str) and k in KINDS for k in kinds)):
+        raise SweepError(f"{path}: sweep.judge: expected a non-empty list of requirement kinds "
+                         f"({', '.join(KINDS)}), got {kinds!r}")
+    cat = load_catalogue()
+    unjudged = [x for x in (*thresholds, *map_ids) if cat[x].kind not in kinds]
+    if unjudged:
+        raise SweepError(f"{path}: sweep: {unjudged[0]} is a {cat[unjudged[0]].kind!r} "
+                         f"requirement, which this sweep does not judge (sweep.judge = "
+                         f"{kinds!r}); add its kind to sweep.judge")
     timeout = _num(sw.get("timeout", 300.0), "sweep.timeout", path)
     if timeout <= 0:
         raise SweepError(f"{path}: sweep.timeout: must be > 0")
@@ -365,7 +382,7 @@ def load_sweep(path: str | Path, fmu_hashes: Mapping[str, str] | None = None) ->
                      tuple(_resolve_scenario(s, path, i) for i, s in enumerate(scen)),
                      design, samples, seed, threshold, timeout, params, fixed, derive,
                      thresholds={k: float(v) for k, v in thresholds.items()},
-                     map_requirements=tuple(map_ids))
+                     map_requirements=tuple(map_ids), judge=tuple(kinds))
     spec.unit_points = _unit_points(spec, len(sampled)) if sampled else None
     spec.runs = _plan(spec, fmu_hashes or {})
     return spec

@@ -184,7 +184,8 @@ def run_one(task: Mapping[str, Any], fmus: Mapping[str, str]) -> dict[str, Any]:
                               models=dict(task.get("isolate") or {}))
         series, _built, error, _wall = simulate_scenario(sc, paths, check_time,
                                                          placement=placement, pool=_pool())
-        metrics, verdicts, passed = judge(sc, series)
+        metrics, verdicts, passed = judge(sc, series, complete=error is None, monitor=False,
+                                          kinds=tuple(task.get("judge") or ("functional",)))
         row["metrics"] = {k: float(v) for k, v in metrics.items()}
         row["verdicts"] = {v.id: bool(v.passed) for v in verdicts}
         row["margins"] = margins(verdicts)
