@@ -38,6 +38,9 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 WRAPPER = PACKAGE_DIR / "fmu" / "model.c"
 GEN_NAME = "scmil_ctrl_gen"
 FMU_NAME = "SharedController"
+#: compiler flags the FMU adds to fmus.build's base flags (CasADi's generated C has unused code);
+#: a constant so the V&V report's configuration index names them without generating the code
+CFLAGS = ("-Wno-unused-parameter", "-Wno-unused-function", "-Wno-unused-variable")
 _ITER_ANCHOR = "  d_qp.iter_count = d.iter;\n"
 
 _UNITS = {
@@ -248,7 +251,7 @@ def fmu_spec(work_dir: Path):
         variables=work_dir / "variables.toml",
         sources=[WRAPPER, work_dir / f"{GEN_NAME}.c"],
         include_dirs=[work_dir],
-        cflags=["-Wno-unused-parameter", "-Wno-unused-function", "-Wno-unused-variable"],
+        cflags=list(CFLAGS),
         libs=["-lm"],
         description="shared controller (CasADi-generated MPC + LoHA + fuzzy arbitration)",
     )

@@ -122,6 +122,23 @@ def plant_specs() -> list[FmuSpec]:
     return specs
 
 
+def build_flags() -> dict[str, str]:
+    """The compiler flags of every FMU the project builds (base flags + its own + libraries),
+    for run.json and the V&V report's configuration index, without building anything."""
+    base = list(_BASE_CFLAGS)
+    out = {"base (every FMU)": " ".join(base)}
+    for spec in plant_specs():
+        out[f"{spec.name}.fmu"] = " ".join([*base, *spec.cflags, *spec.libs])
+    try:
+        from controller.codegen import CFLAGS, FMU_NAME
+
+        out[f"{FMU_NAME}.fmu"] = " ".join([*base, *CFLAGS, "-lm"])
+    except ImportError as exc:
+        out["SharedController.fmu"] = f"not readable: {exc}"
+    out["variants"] = "FMI 3.0 and Model Exchange builds add -DSCMIL_FMU_CS=1 / -DSCMIL_FMU_ME=1"
+    return out
+
+
 def controller_spec(out_dir: Path) -> tuple[FmuSpec | None, str]:
     """The SharedController spec from ``controller.codegen``, or ``(None, reason)``."""
     try:

@@ -1,10 +1,12 @@
 """``scmil report RESULTS_DIR [--out DIR] [--pdf]``: the V&V report of a results folder.
 
-Writes ``report.html`` (one self-contained document: title page with document id, revision,
-tool identification and signature fields; summary verdict; the paper's scenarios S1-S3 first,
-then the project's own, each with its verdicts traced to the signal and its plots; the
-requirement ↔ test matrix; tool qualification with the embedded validation and regression
-evidence; one provenance block), ``report.pdf`` with ``--pdf`` (the same document, print CSS,
+Writes ``report.html`` (one self-contained document: page 1 with document id, revision, the
+tool's qualification status per use case, the controller's result against its requirements and
+the paper, tool identification and signature fields; summary verdict; the paper's scenarios
+S1-S3 first, then the project's own, each with its verdicts traced to the signal and its plots;
+each requirement once with its verdicts; the ISO 26262-8 §11 chapter with the embedded
+validation, regression and abnormal-operation (``--tests``) evidence; the configuration index;
+one provenance block), ``report.pdf`` with ``--pdf`` (the same document, print CSS,
 WeasyPrint), ``junit.xml`` (one test case per requirement), ``summary.json`` and the figures
 (``figures/<stem>_figure4.{png,svg}``, ``figures/<stem>_birds_eye.{png,svg}``) into ``--out``
 (default: the results folder). It reads results only; it never runs a simulation.
@@ -30,6 +32,13 @@ from harness.inputs import sha256_file
 from harness.outputs import atomic_path, atomic_write_text, prepare_out_dir
 from reports import reproduction
 from reports.can_trace import can_sections
+from reports.document import environment as document_env
+from reports.document import (
+    provenance_rows,
+    qualification_context,
+    requirements_table,
+    tool_rows,
+)
 from reports.evidence import (
     Evidence,
     load_regression,
@@ -38,9 +47,18 @@ from reports.evidence import (
     shown_path,
 )
 from reports.html import flatten, write_html
-from reports.junit import Case, Suite, write_junit
+from reports.junit import (
+    NOT_EVALUABLE,
+    NOT_MEASURED,
+    Case,
+    Suite,
+    failure_message,
+    read_junit,
+    write_junit,
+)
 from reports.metrics import MetricTrace, metric_traces
 from reports.qualification import Qualification, ScenarioInfo, load_qualification
+from reports.qualification_case import load_tests
 from reports.requirements import DEFAULT_CATALOGUE, Requirement, load_catalogue
 from reports.results import ScenarioResult, load_results
 from reports.sweep_results import is_sweep
@@ -104,13 +122,15 @@ class ScenarioView:
 
     @property
     def status(self) -> str:
-        if any(r.status == "fail" for r in self.rows):
-            return "fail"
-        return "pass" if self.rows else "n/a"
+        """The judge's scenario status (pass / accepted / fail); n/a without requirements."""
+        if not self.rows:
+            return "n/a"
+        return self.res.status
 
     @property
     def counts(self) -> dict[str, int]:
-        return {s: sum(r.status == s for r in self.rows) for s in ("pass", "fail", "n/a")}
+        return {s: sum(r.status == s for r in self.rows)
+                for s in ("pass", "fail", "not_evaluable", "deviation", "n/a")}
 
 
 def _judging(run: Mapping[str, Any]) -> tuple[float, str, float]:
@@ -166,6 +186,80 @@ def _figures(res: ScenarioResult, series: Series, marks: list[Any], lane: float,
     return [Figure(cap, base64.b64encode(p.read_bytes()).decode("ascii") if embed else "",
                    rel_link(p.with_suffix(".svg"), out), rel_link(p, out))
             for cap, p, embed in zip(caps, (fig4, bird), (True, False), strict=True)]
+
+
+def _cached(fig_dir: Path, name: str, key_parts: tuple[Any, ...], draw: Any,
+            svg: bool = True) -> Path:
+    """``fig_dir/name.png`` (+ ``.svg``) drawn by ``draw(png, svg_or_None)`` unless a ``.key``
+    file says the same inputs drew it already (time series hashes, verdicts, figures module)."""
+    import reports.figures as figmod
+
+    png = fig_dir / f"{name}.png"
+    key = hashlib.sha256(repr((*key_parts, sha256_file(figmod.__file__))).encode()).hexdigest()
+    stamp = fig_dir / f"{name}.key"
+    files = (png, png.with_suffix(".svg")) if svg else (png,)
+    if not (stamp.is_file() and stamp.read_text() == key and all(p.is_file() for p in files)):
+        draw(png, png.with_suffix(".svg") if svg else None)
+        stamp.write_text(key)
+    return png
+
+
+def paper_figure(views: list[ScenarioView], fig_dir: Path, out: Path) -> Figure | None:
+    """The paper's Figure 4 as S1 | S2 | S3 side by side (reports.figures.plot_paper_figure4):
+    shared rows, judged windows shaded, limits labelled once, failures and accepted deviations
+    marked at their instants. None without the three paper scenarios' results."""
+    from reports.figures import paper_panel, plot_paper_figure4
+
+    paper = [v for v in views if v.info.paper]
+    if len(paper) < 2:
+        return None
+    key = tuple((sha256_file(v.res.timeseries), [d.to_dict() for d in v.res.verdicts],
+                 v.info.label) for v in paper)
+
+    def draw(png: Path, svg: Path | None) -> None:
+        panels = [paper_panel(read_timeseries(v.res.timeseries), v.title, v.res.verdicts,
+                              metrics_window=_judging(v.res.run)[1]) for v in paper]
+        plot_paper_figure4(panels, png, svg)
+
+    png = _cached(fig_dir, "paper_figure4", key, draw)
+    return Figure("The paper's Figure 4, reproduced: " + " | ".join(v.info.label for v in paper)
+                  + " side by side (rows: LoHA/LoSA, torques with the MPC's applied share "
+                  "LoSA·T_mpc, ay, e_y, wheel angle, wheel rate); shaded: judged windows; "
+                  "dashed: requirement limits; X: failed, diamond: accepted deviation",
+                  base64.b64encode(png.read_bytes()).decode("ascii"),
+                  rel_link(png.with_suffix(".svg"), out), rel_link(png, out))
+
+
+def regression_figures(results_dir: Path, views: list[ScenarioView], fig_dir: Path,
+                       out: Path) -> list[Figure]:
+    """Each regressed signal against its baseline and tube, the worst margin marked
+    (reports.figures.plot_regression); embedded for every scenario with a signal outside its
+    tube and for the first of the paper's, linked for the others (the PDF stays short)."""
+    from reports.figures import plot_regression
+    from reports.regress import REPO_BASELINES, regression_traces
+
+    try:
+        traces = regression_traces(results_dir)
+    except (OSError, ValueError) as exc:  # a bad baseline is regress's error to report
+        return [Figure(f"regression figures not drawn: {exc}", "", "", "")]
+    first = next((v.res.stem for v in views if v.info.paper), None)
+    figs = []
+    for stem, tr in traces.items():
+        key = (stem, sha256_file(results_dir / stem / "timeseries.csv"),
+               sha256_file(REPO_BASELINES / f"{stem}.csv"),
+               sha256_file(REPO_BASELINES / "tolerances.toml"))
+        png = _cached(fig_dir, f"{stem}_regression", key,
+                      lambda p, svg, stem=stem, tr=tr: plot_regression(stem, tr, p, svg),
+                      svg=False)
+        out_of = [x.signal for x in tr if not x.verdict.passed]
+        cap = (f"{stem}: {len(tr)} signals against their baselines and tubes (top: result, "
+               "baseline, tube; below: result − baseline inside the tube's half-widths; the "
+               "worst margin marked), " + (f"outside: {', '.join(out_of)}" if out_of
+                                           else "all inside"))
+        embed = stem == first or bool(out_of)
+        figs.append(Figure(cap, base64.b64encode(png.read_bytes()).decode("ascii")
+                           if embed else "", "", rel_link(png, out)))
+    return figs
 
 
 def _unit_of(metric: str, catalogue: Mapping[str, Requirement], units: Mapping[str, str],
@@ -278,119 +372,238 @@ def ordered(results: list[ScenarioResult], catalogue: Mapping[str, Requirement],
     return [(r, info(r)) for r in sorted(results, key=key)]
 
 
-#: run.json keys that are per-run by nature (shown in the differences, never "common")
-_PROVENANCE_SKIP = ("scenario.name", "scenario.description")
-
-
 def provenance(views: list[ScenarioView]) -> tuple[list[tuple[str, str]],
                                                   list[tuple[str, list[str]]]]:
-    """(rows common to every run, [(key, value per scenario)] for keys that differ)."""
-    flat = [dict(flatten(v.res.run)) for v in views]
-    keys: list[str] = []
-    for f in flat:
-        keys += [k for k in f if k not in keys and not k.startswith(_PROVENANCE_SKIP)]
-    common, differ = [], []
-    for k in keys:
-        vals = [f.get(k, "—") for f in flat]
-        if all(v == vals[0] for v in vals):
-            common.append((k, vals[0]))
-        else:
-            differ.append((k, vals))
-    return common, differ
+    """(rows common to every run, [(key, value per scenario)] for keys that differ), values as
+    a reader wants them (reports/document.py); git, FMUs, versions and platform are in the
+    tool identification and the configuration index."""
+    return provenance_rows([v.res.run for v in views])
 
 
 def tool_identification(views: list[ScenarioView], catalogue_path: Path,
                         validation: Evidence) -> list[tuple[str, str]]:
-    """Tool, version, commit, dirty flag, FMUs (GUID, SHA-256), dependencies: from the runs
-    (a value that differs between runs says so)."""
-    def one(path: str) -> str:
-        vals = {_text(_get(v.res.run, path)) for v in views}
-        return vals.pop() if len(vals) == 1 else "differs per scenario (see Provenance)"
-
-    rows = [("tool", "scmil"), ("tool version", one("versions.scmil")),
-            ("git commit", one("git.commit")),
-            ("git dirty (uncommitted changes)", one("git.dirty"))]
-    if validation.commit:
-        rows.append(("git commit of the validation run", validation.commit))
-    fmus: list[str] = []
-    for v in views:
-        for name in (v.res.run.get("fmus") or {}):
-            if name not in fmus:
-                fmus.append(name)
-    for name in fmus:
-        rows += [(f"{name}.fmu GUID", one(f"fmus.{name}.guid")),
-                 (f"{name}.fmu SHA-256", one(f"fmus.{name}.sha256"))]
-    versions: list[str] = []
-    for v in views:
-        versions += [k for k in (v.res.run.get("versions") or {}) if k not in versions]
-    rows += [(f"{k} version" if k != "compiler" else "C compiler", one(f"versions.{k}"))
-             for k in versions if k != "scmil"]
-    rows += [("Python", one("platform.python")), ("platform", one("platform.system")),
-             ("requirements catalogue", catalogue_path.name),
-             ("catalogue SHA-256", sha256_file(catalogue_path))]
-    return rows
+    """Tool, version, commit, dirty flag, FMUs (SHA-256, GUID), compiler, catalogue: from the
+    runs, for page 1 (a value that differs between runs says so)."""
+    return tool_rows([v.res.run for v in views], sha256_file(catalogue_path),
+                     catalogue_path.name, validation.commit)
 
 
 def _reproduction(results: list[ScenarioResult], catalogue: Mapping[str, Requirement]
                   ) -> str:
     """The "reproduction of the paper" table (reports/reproduction.py) as an HTML fragment;
     empty when no catalogue entry carries a paper value."""
-    rows = reproduction.rows(catalogue, {r.stem: r.metrics for r in results})
+    cpu = next((str(r.run.get("platform", {}).get("cpu")) for r in results
+                if isinstance(r.run.get("platform"), dict) and r.run["platform"].get("cpu")), "")
+    rows = reproduction.rows(catalogue, {r.stem: r.verdicts for r in results},
+                             {r.stem: r.metrics for r in results}, cpu)
     return reproduction.html(rows) if rows else ""
 
 
 # --- JUnit and summary -----------------------------------------------------------------------
 
 
+#: JUnit suite names (docs/results-format.md, "JUnit"); a scenario's cases keep the class
+#: ``scmil.<stem>`` the requirement matrix names them by (``scmil.<stem>.<ID>``)
+SCENARIO_SUITE = "scmil.scenario."
+VALIDATION_SUITE = "scmil.validation."
+REGRESSION_SUITE = "scmil.regression."
+
+
+def _recorded_eval_s(res: ScenarioResult) -> dict[str, float]:
+    """Per requirement, the time its verdict took to evaluate (metrics.json ``eval_s``), for
+    the verdicts that record it."""
+    try:
+        data = json.loads((res.folder / "metrics.json").read_text(encoding="utf-8"))
+        return {str(v["id"]): float(v["eval_s"]) for v in data.get("verdicts", [])
+                if isinstance(v, Mapping) and isinstance(v.get("eval_s"), int | float)}
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}
+
+
+def _rationales() -> dict[str, str]:
+    """Deviation id -> rationale, from the deviation register ({} when it cannot be read:
+    the verdict's own reason is shown then)."""
+    from harness.errors import UserError
+    from reports.deviations import load_register
+
+    try:
+        return {k: d.rationale for k, d in load_register().items()}
+    except (UserError, OSError):
+        return {}
+
+
+def _requirement_case(r: TraceRow, v: Any, res: ScenarioResult, eval_s: Mapping[str, float],
+                      rationales: Mapping[str, str]) -> Case:
+    """One requirement's verdict: pass; failure (values with units); not evaluable (failure
+    of type not_evaluable with the reason); accepted deviation (skipped, naming it)."""
+    status = str(getattr(v, "status", None) or r.status)
+    measured, limit = r.measured, r.limit
+    props = {"text": r.text, "measured": measured, "limit": limit, "t_extreme": r.t_extreme,
+             "signals": r.signals, "window": r.window, "status": status,
+             **({"source": r.source} if r.source else {})}
+    margin = getattr(v, "margin", None)
+    if isinstance(margin, int | float) and math.isfinite(margin):
+        unit = f" {v.unit}" if getattr(v, "unit", "") else ""
+        props["margin"] = f"{margin:.4g}{unit}"
+    seconds = eval_s.get(r.id)
+    if seconds is None and float(getattr(v, "eval_s", 0.0) or 0.0) > 0.0:
+        seconds = float(v.eval_s)
+    if seconds is None:
+        props["time"] = NOT_MEASURED
+    out = (f"{r.id}: {r.text}" + (f" (source: {r.source})" if r.source else "")
+           + f"\nscenario {r.scenario} ({res.stem}); metric {r.metric} on {r.signals}, "
+           f"window {r.window}: measured {measured} (extreme at {r.t_extreme}), "
+           f"required {limit}" + (f", margin {props['margin']}" if "margin" in props else ""))
+    case = Case(name=r.id, classname=f"scmil.{res.stem}", status="pass", time=seconds or 0.0,
+                output=out, properties=props)
+    if status == "deviation":
+        dev = str(getattr(v, "deviation", None) or "DEV-?")
+        props["deviation"] = dev
+        case.status = "n/a"  # <skipped>: analysed and accepted, neither a pass nor a failure
+        why = rationales.get(dev)  # None: register unreadable, the judge's reason names it
+        case.message = (f"accepted deviation {dev}: {why} (measured {measured}, required "
+                        f"{limit})" if why else
+                        r.reason or f"accepted deviation {dev}: no rationale recorded")
+    elif status in ("not_evaluable", "n/a"):
+        case.status, case.failure_type = "fail", NOT_EVALUABLE
+        case.message = f"not evaluable: {r.reason or 'no reason recorded'}"
+        case.details = f"{out}\n{case.message}"
+    elif status == "fail":
+        case.status = "fail"
+        case.message = failure_message(measured, limit, r.reason)
+        case.details = f"{out}\n{case.message}"
+    return case
+
+
+def _run_case(view: ScenarioView) -> Case:
+    """``RUN``: the simulation ran to its end, timed by the run's own wall time (run.json
+    ``wall_time_s``); every scenario suite has it, so a scenario without requirements (the
+    manual baseline) still reports its run."""
+    res = view.res
+    wall = res.run.get("wall_time_s")
+    measured = isinstance(wall, int | float) and math.isfinite(wall)
+    props = {"text": RUN_TEXT} if measured else {"text": RUN_TEXT, "time": NOT_MEASURED}
+    if res.run_error:
+        return Case(name=RUN_ID, classname=f"scmil.{res.stem}", status="error",
+                    message=res.run_error, details=f"the run did not complete: {res.run_error}",
+                    time=float(wall) if measured else 0.0, properties=props)
+    return Case(name=RUN_ID, classname=f"scmil.{res.stem}", status="pass",
+                time=float(wall) if measured else 0.0, properties=props,
+                output=f"{RUN_TEXT}: completed in "
+                       + (f"{float(wall):.3f} s of wall time" if measured else "(not timed)"))
+
+
+def _scenario_suite(view: ScenarioView, catalogue_sha: str, rationales: Mapping[str, str]
+                    ) -> Suite:
+    res = view.res
+    by_id = {v.id: v for v in res.verdicts}
+    eval_s = _recorded_eval_s(res)
+    cases = [_run_case(view)]
+    cases += [_requirement_case(r, by_id.get(r.id), res, eval_s, rationales)
+              for r in view.rows if r.id != RUN_ID]
+    props = {"scenario": view.title, "scenario_sha256": _text(_get(res.run, "scenario.sha256")),
+             "git_commit": _text(_get(res.run, "git.commit")),
+             "git_dirty": _text(_get(res.run, "git.dirty")),
+             "catalogue_sha256": catalogue_sha}
+    for name, info in (res.run.get("fmus") or {}).items():
+        if isinstance(info, Mapping):
+            props[f"fmu.{name}.sha256"] = _text(info.get("sha256"))
+            props[f"fmu.{name}.guid"] = _text(info.get("guid"))
+    host = _get(res.run, "platform.node", "platform.hostname", "hostname")
+    return Suite(name=f"{SCENARIO_SUITE}{res.stem}", cases=cases, properties=props,
+                 timestamp=res.run.get("date"), hostname=str(host) if host else None)
+
+
+def _evidence_suites(ev: Evidence, base: Path, prefix: str) -> list[Suite]:
+    """The suites of ``scmil validate`` / ``scmil regress`` evidence, named ``<prefix><group>``:
+    read from the JUnit file the report hashed (its own times, timestamps, hosts), else
+    (only validation.json given) from the checks the report shows, untimed."""
+    from xml.etree.ElementTree import ParseError
+
+    path = next((base / f.link for f in ev.files if f.link.endswith(".xml")), None)
+    suites: list[Suite] = []
+    if path is not None and path.is_file():
+        try:
+            suites = read_junit(path)
+        except ParseError:
+            suites = []
+    if not suites:
+        groups: dict[str, list[Case]] = {}
+        for c in ev.checks:
+            groups.setdefault(c.group, []).append(Case(
+                name=c.id, classname="", status=c.status if c.status in ("pass", "fail")
+                else "n/a", message=c.reason if c.status == "n/a"
+                else failure_message(c.measured, c.limit, c.reason),
+                properties={"text": c.text, "measured": c.measured, "limit": c.limit,
+                            "time": NOT_MEASURED}))
+        suites = [Suite(name=g, cases=cs, time=0.0) for g, cs in groups.items()]
+    for s in suites:  # one naming whichever writer (and version) made the file
+        group = s.name
+        for old in (prefix, "validate.", "regress."):
+            group = group.removeprefix(old)
+        s.name = f"{prefix}{_slug(group)}"
+        for c in s.cases:
+            c.classname = s.name
+    return suites
+
+
+def _slug(text: str) -> str:
+    return "-".join("".join(ch if ch.isalnum() or ch in "_-" else " " for ch in text.lower())
+                    .split()) or "checks"
+
+
 def junit_suites(views: list[ScenarioView], uncovered: list[Requirement],
-                 catalogue_sha: str) -> list[Suite]:
-    suites = []
-    for view in views:
-        res = view.res
-        n = max(len(view.rows), 1)
-        wall = float(res.run.get("wall_time_s") or 0.0)
-        cases = []
-        for r in view.rows:
-            status = {"pass": "pass", "fail": "fail", "n/a": "n/a"}[r.status]
-            if r.id == RUN_ID:
-                status = "error"
-            msg = r.reason or f"measured {r.measured}, required {r.limit}"
-            out = (f"{r.id}: {r.text}" + (f" (source: {r.source})" if r.source else "")
-                   + f"\nscenario {r.scenario} ({res.stem}); metric {r.metric} on {r.signals}, "
-                   f"window {r.window}: measured {r.measured} (extreme at {r.t_extreme}), "
-                   f"required {r.limit}")
-            cases.append(Case(
-                name=r.id, classname=f"scmil.{res.stem}", status=status, message=msg,
-                details=out + (f"\n{r.reason}" if r.reason else ""), time=wall / n,
-                output=out, properties={"text": r.text, "measured": r.measured,
-                                        "limit": r.limit, "t_extreme": r.t_extreme,
-                                        "signals": r.signals, "window": r.window,
-                                        **({"source": r.source} if r.source else {})}))
-        props = {"scenario": view.title, "scenario_sha256": _text(_get(res.run,
-                                                                       "scenario.sha256")),
-                 "git_commit": _text(_get(res.run, "git.commit")),
-                 "git_dirty": _text(_get(res.run, "git.dirty")),
-                 "catalogue_sha256": catalogue_sha}
-        for name, info in (res.run.get("fmus") or {}).items():
-            if isinstance(info, Mapping):
-                props[f"fmu.{name}.sha256"] = _text(info.get("sha256"))
-                props[f"fmu.{name}.guid"] = _text(info.get("guid"))
-        suites.append(Suite(name=res.stem, cases=cases, properties=props, time=wall,
-                            timestamp=res.run.get("date")))
-    if uncovered:
-        suites.append(Suite(name="not-covered", cases=[
-            Case(name=req.id, classname="scmil.not-covered", status="n/a",
-                 message=f"scenario {req.scenario!r} is not in these results",
-                 properties={"text": req.text, "limit": req.limit_text()})
-            for req in uncovered]))
+                 catalogue_sha: str, evidence: tuple[Evidence, ...] = (),
+                 base: Path | None = None) -> list[Suite]:
+    """The one JUnit file CI reads: a suite per scenario (``scmil.scenario.<stem>``: ``RUN``
+    and a case per requirement), the catalogue's requirements not in these results under their
+    scenario's name, then the validation (``scmil.validation.<family>``) and regression
+    (``scmil.regression.<stem>``) evidence; ``base``: the folder the evidence links are
+    relative to (the report's)."""
+    rationales = _rationales()
+    suites = [_scenario_suite(view, catalogue_sha, rationales) for view in views]
+    by_name = {s.name: s for s in suites}
+    for req in uncovered:  # named as the matrix names them: scmil.<scenario>.<ID>
+        name = f"{SCENARIO_SUITE}{req.scenario}"
+        why = (f"not judged by this run of {req.scenario!r} (its metrics.json has no verdict "
+               "for it)" if name in by_name else
+               f"scenario {req.scenario!r} is not in these results")
+        if name not in by_name:
+            by_name[name] = Suite(name=name, cases=[], properties={
+                "scenario": req.scenario, "covered": "no: not in these results"})
+            suites.append(by_name[name])
+        by_name[name].cases.append(Case(
+            name=req.id, classname=f"scmil.{req.scenario}", status="n/a", message=why,
+            properties={"text": req.text, "limit": req.limit_text(), "time": NOT_MEASURED}))
+    for ev in evidence:
+        prefix = VALIDATION_SUITE if ev.kind == "validation" else REGRESSION_SUITE
+        suites += _evidence_suites(ev, base or Path("."), prefix)
     return suites
 
 
 def _overall(views: list[ScenarioView], evidence: list[Evidence]) -> str:
-    if any(v.status == "fail" or v.res.run_error for v in views) or any(
+    """pass / accepted (every failure an accepted deviation) / fail, over the scenarios and
+    the validation and regression evidence."""
+    if any(v.res.status == "fail" for v in views) or any(
             e.status == "fail" for e in evidence):
         return "fail"
-    return "pass"
+    return "accepted" if any(v.res.status == "accepted" for v in views) else "pass"
+
+
+def overall_reasons(views: list[ScenarioView], evidence: list[Evidence]) -> list[str]:
+    """Why the overall verdict is what it is: every failing or deviated requirement by id,
+    every failed evidence kind (page 1 states these)."""
+    out = []
+    for v in views:
+        for r in v.rows:
+            if r.status in ("fail", "not_evaluable"):
+                out.append(f"{v.info.label} {r.id}: {r.status_text or r.status} — {r.reason}")
+            elif r.status == "deviation":
+                out.append(f"{v.info.label} {r.id}: accepted deviation {r.deviation}")
+        if v.res.run_error:
+            out.append(f"{v.info.label}: the run did not complete: {v.res.run_error}")
+    out += [f"{e.kind}: FAIL" for e in evidence if e.status == "fail"]
+    return out
 
 
 def summary(views: list[ScenarioView], uncovered: list[Requirement], results_rel: str,
@@ -398,13 +611,16 @@ def summary(views: list[ScenarioView], uncovered: list[Requirement], results_rel
     return {
         "results": results_rel,
         "generated": datetime.now(UTC).isoformat(timespec="seconds"),
+        "status": _overall(views, evidence),
         "passed": all(v.res.passed for v in views),
+        "reasons": overall_reasons(views, evidence),
         "catalogue": catalogue,
         "evidence": {e.kind: {"status": e.status, "counts": e.counts,
                               "files": [vars(f) for f in e.files], "note": e.note}
                      for e in evidence},
         "scenarios": {v.res.stem: {
-            "label": v.info.label, "passed": v.res.passed, "run_error": v.res.run_error,
+            "label": v.info.label, "status": v.res.status, "passed": v.res.passed,
+            "run_error": v.res.run_error, "judged_with": v.res.judged_with,
             "metrics": {k: (x if math.isfinite(x) else None) for k, x in v.res.metrics.items()},
             "verdicts": [d.to_dict() for d in v.res.verdicts],
             "trace": [r.to_dict() for r in v.rows],
@@ -416,25 +632,13 @@ def summary(views: list[ScenarioView], uncovered: list[Requirement], results_rel
 # --- the document ----------------------------------------------------------------------------
 
 
-def _matrix(views: list[ScenarioView], catalogue: Mapping[str, Requirement]
-            ) -> dict[str, Any]:
-    """Requirement ↔ test: each catalogue requirement, its JUnit test, and its verdict in
-    every scenario of these results (— where the scenario does not judge it)."""
-    cols = [(v.anchor, v.info.label) for v in views]
-    by = {(v.anchor, r.id): r.status for v in views for r in v.rows}
-    rows = []
-    for req in catalogue.values():
-        cells = [by.get((a, req.id), "") for a, _ in cols]
-        rows.append({"id": req.id, "text": req.text,
-                     "test": f"scmil.{req.scenario}.{req.id}", "cells": cells,
-                     "covered": any(cells)})
-    return {"cols": cols, "rows": rows}
+
 
 
 def render(context: Mapping[str, Any]) -> str:
     from reports.html import ENV
 
-    return ENV.get_template("vv_report.html.j2").render(**context)
+    return document_env(ENV).get_template("vv_report.html.j2").render(**context)
 
 
 def write_report(results_dir: str | Path, out_dir: str | Path | None = None,
@@ -442,7 +646,7 @@ def write_report(results_dir: str | Path, out_dir: str | Path | None = None,
                  catalogue_path: str | Path | None = None,
                  validation: str | Path | None = None, regression: str | Path | None = None,
                  qualification: str | Path | None = None, revision: str | None = None,
-                 pdf: bool = False) -> dict[str, Path]:
+                 pdf: bool = False, tests: str | Path | None = None) -> dict[str, Path]:
     """Write the report files; returns their paths by kind (html, pdf, junit, summary)."""
     results_dir = Path(results_dir)
     out = Path(out_dir) if out_dir is not None else results_dir
@@ -452,6 +656,7 @@ def write_report(results_dir: str | Path, out_dir: str | Path | None = None,
     results = load_results(results_dir, cat)
     val = load_validation(validation, results_dir, out)
     reg = load_regression(regression, results_dir, out)
+    junit_tests = load_tests(tests, results_dir, out)  # abnormal-operation suites (pytest)
     prepare_out_dir(out)  # before the rendering work
     fig_dir = out / "figures"
     fig_dir.mkdir(exist_ok=True)
@@ -482,17 +687,25 @@ def write_report(results_dir: str | Path, out_dir: str | Path | None = None,
         "signatures": qual.signatures,
         "results": rel_link(results_dir, out),
     }
+    summary_data = summary(views, uncovered, doc["results"], cat_info, [val, reg])
+    # ISO 26262-8 §11, the configuration index and page 1, decided on these results
+    parts = qualification_context(qual, results_dir, out, views, results, cat, cat_path,
+                                  (val, reg), junit_tests, uncovered, summary_data)
     context = {
         "doc": doc, "qual": qual, "views": views, "status": _overall(views, [val, reg]),
         "tool": tool_identification(views, cat_path, val), "validation": val,
         "regression": reg, "catalogue": cat_info, "qualification_file": qual_info,
-        "matrix": _matrix(views, cat), "uncovered": uncovered, "common": common,
-        "differ": differ, "reproduction": _reproduction(results, cat), "can": can,
+        "matrix": requirements_table(views, cat, extras), "uncovered": uncovered,
+        "common": common, "differ": differ, "reproduction": _reproduction(results, cat), "can": can,
+        "paper_figure": paper_figure(views, fig_dir, out),
+        "regression_figures": regression_figures(results_dir, views, fig_dir, out),
+        **parts,
     }
     html = render(context)
     # everything rendered before anything is written; each file atomically (temporary + rename)
-    text = json.dumps(summary(views, uncovered, doc["results"], cat_info, [val, reg]), indent=2,
-                      allow_nan=False)
+    summary_data.update(qualification=parts["chapter"].to_dict(),
+                        configuration=parts["config"].to_dict())
+    text = json.dumps(summary_data, indent=2, allow_nan=False)
     paths = {"html": out / "report.html"}
     with atomic_path(paths["html"]) as tmp:
         write_html(tmp, html)
@@ -504,7 +717,7 @@ def write_report(results_dir: str | Path, out_dir: str | Path | None = None,
             html_to_pdf(html, tmp, base_url=out)
     paths["junit"] = out / "junit.xml"
     with atomic_path(paths["junit"]) as tmp:
-        write_junit(tmp, junit_suites(views, uncovered, cat_info["sha256"]))
+        write_junit(tmp, junit_suites(views, uncovered, cat_info["sha256"], (val, reg), out))
     paths["summary"] = out / "summary.json"
     atomic_write_text(paths["summary"], text)
     return paths
@@ -521,6 +734,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="scmil validate output folder (default: RESULTS/validation if there)")
     ap.add_argument("--regress", type=Path, dest="regression",
                     help="scmil regress --junit file (default: RESULTS/regress.xml if there)")
+    ap.add_argument("--tests", type=Path, metavar="JUNIT",
+                    help="pytest JUnit of the abnormal-operation suites (tests/bad_inputs, "
+                         "tests/test_foreign_fmus.py, tests/test_interrupt.py) to embed in the "
+                         "tool-qualification chapter (default: RESULTS/tests.xml if there)")
     ap.add_argument("--qualification", type=Path,
                     help="tool-qualification data (default: docs/qualification.toml)")
     ap.add_argument("--revision", help="document revision (default: from the qualification "
@@ -535,14 +752,22 @@ def main(argv: list[str] | None = None) -> int:
         return _sweep_main(args)
     paths = write_report(args.results, args.out, catalogue_path=args.catalogue,
                          validation=args.validation, regression=args.regression,
-                         qualification=args.qualification, revision=args.revision, pdf=args.pdf)
+                         qualification=args.qualification, revision=args.revision, pdf=args.pdf,
+                         tests=args.tests)
     data = json.loads(paths["summary"].read_text(encoding="utf-8"))
+    from reports.judge import status_word
+
     for stem, sc in data["scenarios"].items():
-        n = len(sc["verdicts"])
-        ok = sum(v["passed"] for v in sc["verdicts"])
-        failed = [v["id"] for v in sc["verdicts"] if not v["passed"]]
-        print(f"{stem}: {ok}/{n} requirements passed"
-              + (f" (failed: {', '.join(failed)})" if failed else "")
+        vs = sc["verdicts"]
+        by = {s: [v["id"] for v in vs if v.get("status") == s]
+              for s in ("fail", "not_evaluable", "deviation")}
+        ok = sum(v.get("status") == "pass" for v in vs)
+        extra = [f"{k.replace('_', ' ')}: {', '.join(ids)}" for k, ids in
+                 (("failed", by["fail"]), ("not evaluable", by["not_evaluable"]),
+                  ("accepted deviations", [f"{v['id']} ({v['deviation']})" for v in vs
+                                           if v.get("status") == "deviation"])) if ids]
+        print(f"{status_word(sc['status'])} {stem}: {ok}/{len(vs)} requirements met"
+              + (f" ({'; '.join(extra)})" if extra else "")
               + (f"; NOT A PASS: {sc['run_error']}" if sc["run_error"] else ""))
     if data["not_covered"]:
         print(f"not covered by these results: {', '.join(data['not_covered'])}")

@@ -169,6 +169,12 @@ def load_scenario(folder: str | Path, catalogue: Mapping[str, Requirement] | Non
     if missing:
         notes.append(f"the catalogue has {', '.join(missing)} for this scenario, which the run "
                      "did not judge (results older than the catalogue): re-run it")
+    for v in verdicts:
+        req = cat[v.id]
+        if req.limit != v.limit or req.op != v.op:
+            notes.append(f"{v.id}: judged by the run against {v.limit_text()}; the current "
+                         f"catalogue says {req.limit_text()} (the verdict shown is the run's: "
+                         "re-run the scenario to judge it with this catalogue)")
     cur = sha256_file(DEFAULT_CATALOGUE)
     if judged_with is None:
         notes.append("metrics.json does not say what it was judged with (results written "

@@ -40,7 +40,8 @@ def test_scenarios_pass_with_each_car_through_its_port_map(
     for stem in S123_LK:
         run = json.loads((tmp_path / stem / "run.json").read_text())
         assert run["completed"] and run["fmus"]["Vehicle"]["isolated"]  # foreign: own process
-        assert json.loads((tmp_path / stem / "metrics.json").read_text())["passed"]
+        # met, or failing only where the deviation register accepts it (the one judge's "ok")
+        assert json.loads((tmp_path / stem / "metrics.json").read_text())["ok"]
     run = json.loads((tmp_path / "lane_keep_curve" / "run.json").read_text())
     ts = np.genfromtxt(tmp_path / "lane_keep_curve" / "timeseries.csv", delimiter=",",
                        names=True)

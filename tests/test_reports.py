@@ -46,7 +46,8 @@ def test_prints_where_the_report_is(rendered: tuple[Path, Path, str]) -> None:
     _, out, printed = rendered
     assert f"report: {out / 'report.html'}" in printed
     n = len(ids_for_scenario("overtake_high_risk"))
-    assert f"overtake_high_risk: {n - 1}/{n} requirements passed (failed: S1-INTENTION)" in printed
+    assert f"FAIL overtake_high_risk: {n - 1}/{n} requirements met (failed: S1-INTENTION)" \
+        in printed
     assert "not covered by these results: LK-EY" in printed
 
 
@@ -75,7 +76,7 @@ def test_html_has_every_requirement_with_its_verdict(rendered: tuple[Path, Path,
     assert cat["S1-TASSIST-PEAK"].text in text and "between 8.5 and 11.5 N·m" in text
     # the reproduction-of-the-paper table: the paper's value, the band, the deviation
     rows = doc.xpath("//section[@id='reproduction']//tr[td]")
-    ids = {r.xpath("./td")[0].text_content().strip() for r in rows}
+    ids = {i for r in rows for i in r.xpath(".//span[@class='id']")[0].text_content().split(", ")}
     assert {"S1-TASSIST-PEAK", "S1-AY", "S2-TDRIVER", "S2-AY"} <= ids
     assert "LK-EY" not in ids  # the project's own requirement, not the paper's
     assert "Reproduction of the paper" in text
@@ -86,16 +87,23 @@ def test_verdict_rows_trace_to_the_signal(rendered: tuple[Path, Path, str]) -> N
     doc = lxml.html.fromstring((out / "report.html").read_text(encoding="utf-8"))
     rows = _verdict_rows(doc)
     s = synth_series()
-    # ID, requirement, signals, window, metric, measured, extreme at, limit, verdict
-    rid, req, sig, win, metric, measured, t_ext, limit, verdict = rows["S2-TDRIVER"]
-    assert (sig, metric, limit) == ("T_driver", "t_driver_abs_max",
-                                    load_catalogue()["S2-TDRIVER"].limit_text())
+    # ID, window, measured, limit, margin, instant, monitor, verdict; the requirement's text,
+    # metric and signals are defined once, in the requirements table
+    rid, win, measured, limit, margin, t_ext, monitor, verdict = rows["S2-TDRIVER"]
+    assert limit == load_catalogue()["S2-TDRIVER"].limit_text()
     assert win == f"{s['time'][0]:.2f} – {s['time'][-1]:.2f} s"
     # the instant of the extreme is that of the recorded series (synthetic: peak at 3.5 s)
     assert t_ext == f"{s['time'][np.argmax(np.abs(s['T_driver']))]:.2f} s" == "3.50 s"
     assert measured.endswith("N·m")
-    # an event-bounded window: LoHA rise time is judged from the intention on (none: —)
-    assert rows["S1-LOHA-RISE"][3].startswith("—")
+    # every verdict has a window: without an intention flag in the synthetic series the LoHA
+    # rise is looked for over the whole run
+    assert rows["S1-LOHA-RISE"][1] == win
+    # the requirements table names the metric and signals of S2-TDRIVER once
+    defs = {tr.xpath("./td")[0].text_content().split()[0].rstrip(","): tr
+            for tr in doc.xpath("//section[@id='matrix']//tr[td]")}
+    cells = [c.text_content() for c in defs["S2-TDRIVER"].xpath("./td")]
+    assert "t_driver_abs_max" in cells[2] and "T_driver" in cells[2]
+    assert load_catalogue()["S2-TDRIVER"].text in cells[1]
 
 
 def test_document_structure(rendered: tuple[Path, Path, str]) -> None:
@@ -107,7 +115,7 @@ def test_document_structure(rendered: tuple[Path, Path, str]) -> None:
                    "Author", "Reviewer", "Approval", "git commit", "0123456789abcdef"):
         assert needle in title, needle
     # the paper's scenarios in catalogue order, with their labels; a table of contents
-    titles = [h.text_content() for h in doc.xpath("//section[@class='scenario']/h2")]
+    titles = [h.text_content() for h in doc.xpath("//section[@class='scenario']//h2")]
     assert [t.split(":")[0] for t in titles] == ["S1 high risk", "S2 low risk", "S3 return"]
     toc = [a.get("href") for a in doc.xpath("//nav[@class='toc']//a")]
     assert toc[0] == "#summary" and "#scenarios" in toc and "#qualification" in toc
@@ -128,10 +136,19 @@ def test_verdicts_come_before_plots_and_images_decode(rendered: tuple[Path, Path
     doc = lxml.html.fromstring((out / "report.html").read_text(encoding="utf-8"))
     sections = doc.xpath("//section[@class='scenario']")
     assert len(sections) == len(STEMS)
+    # the paper's scenarios share the combined Figure 4 (S1 | S2 | S3), embedded once; each
+    # keeps its own figures as linked files
+    paper = doc.xpath("//img[starts-with(@alt, \"The paper's Figure 4\")]")
+    assert len(paper) == 1 and paper[0].get("src").startswith("data:image/png;base64,")
+    assert (out / "figures" / "paper_figure4.svg").is_file()
     for sec in sections:
         order = [el.tag for el in sec.iter() if el.tag in ("table", "img")]
-        assert order[0] == "table" and order.index("img") > 0
         imgs = sec.xpath(".//img")
+        if not imgs:  # a paper scenario: its Figure 4 is linked, the combined one embedded
+            links = [a.get("href") for a in sec.xpath(".//a")]
+            assert f"figures/{sec.get('id')}_figure4.png" in links
+            continue
+        assert order[0] == "table" and order.index("img") > 0
         assert len(imgs) == 1  # Figure 4 (its first row is the trajectory); bird's-eye linked
         src = imgs[0].get("src")
         assert src.startswith("data:image/png;base64,")  # embedded, no external file
@@ -154,12 +171,17 @@ def test_provenance_once_with_differences_per_scenario(rendered: tuple[Path, Pat
     doc = lxml.html.fromstring((out / "report.html").read_text(encoding="utf-8"))
     prov = doc.get_element_by_id("provenance")
     text = prov.text_content()
-    for needle in ("0123456789abcdef", "cd" * 32, "{1234-vehicle}", "ab" * 32, "fmpy",
-                   "gcc", "steering.B", "Linux-x86_64", "git.dirty"):
+    for needle in ("steering.B", "0.5", "wall_time_s", "1.25 s"):
         assert needle in text, needle
-    # one block: the FMU hash appears once in it, not once per scenario
-    assert text.count("cd" * 32) == 1
-    diffs = prov.xpath(".//table[@class='trace']//tr[td]")
+    assert "True" not in text and "{}" not in text  # values as words, not a key dump
+    # git, FMUs, versions and platform: once, in the tool identification and the
+    # configuration index (the full FMU hash in the tooltip, its 12-digit prefix shown)
+    title = doc.get_element_by_id("title").text_content()
+    assert "0123456789abcdef" in title and "cdcdcdcdcdcd" in title
+    config = doc.get_element_by_id("configuration")
+    assert config.xpath(".//span[@title='%s']" % ("cd" * 32))
+    assert "{1234-vehicle}" in config.text_content()
+    diffs = prov.xpath(".//table[@class='trace fixed']")[-1].xpath(".//tr[td]")
     keys = {tr.xpath("./td")[0].text_content() for tr in diffs}
     assert keys == {"scenario.path"}  # the synthetic runs differ in their scenario file only
     for stem in STEMS:
@@ -177,25 +199,32 @@ def test_junit_validates_and_has_one_case_per_requirement(
     cat = load_catalogue()
     suites = {s.get("name"): s for s in root.iter("testsuite")}
     for stem in STEMS:
-        suite = suites[stem]
+        suite = suites[f"scmil.scenario.{stem}"]
         cases = suite.findall("testcase")
-        assert [c.get("name") for c in cases] == ids_for_scenario(stem, cat)  # stable IDs
+        # RUN (the run itself), then the requirements by their stable IDs
+        assert [c.get("name") for c in cases] == ["RUN", *ids_for_scenario(stem, cat)]
         failures = [c for c in cases if c.find("failure") is not None]
         assert len(failures) == 1 == int(suite.get("failures"))
         msg = failures[0].find("failure").get("message")
         assert msg.startswith("measured ") and "required " in msg
         assert suite.get("timestamp") == "2026-12-13T08:00:00"  # the run's date, not now
-        assert suite.get("time") == "1.250"  # the run's wall time (run.json wall_time_s)
-        assert sum(float(c.get("time")) for c in cases) == pytest.approx(1.25, abs=0.01)
+        # RUN is timed by the run's wall time (run.json wall_time_s), never shared out
+        assert cases[0].get("time") == "1.250000"
+        assert float(suite.get("time")) == pytest.approx(sum(float(c.get("time"))
+                                                             for c in cases), abs=1e-5)
         props = {p.get("name"): p.get("value") for p in suite.iter("property")}
         assert props["fmu.Vehicle.sha256"] == "cd" * 32
-        first = cases[0].get("name")
+        first = cases[1].get("name")
         assert props[f"{first}.text"] == cat[first].text
         assert props[f"{first}.limit"] == cat[first].limit_text()
-        passing = next(c for c in cases if c.find("failure") is None)
+        passing = next(c for c in cases[1:] if c.find("failure") is None)
         assert "measured" in passing.find("system-out").text
-    assert int(root.get("tests")) == len(cat)  # every requirement of the catalogue is a case
-    assert suites["not-covered"].find("testcase/skipped") is not None
+    # every requirement of the catalogue is a case, plus one RUN per scenario
+    assert int(root.get("tests")) == len(cat) + len(STEMS)
+    # one not covered here keeps the test name the requirement matrix gives it
+    hil = suites["scmil.scenario.hil"].find("testcase[@name='HIL-DEADLINE']")
+    assert (hil.get("classname"), hil.get("name")) == ("scmil.hil", "HIL-DEADLINE")
+    assert hil.find("skipped") is not None
 
 
 def test_junit_schema_rejects_malformed_reports(tmp_path: Path) -> None:
@@ -302,7 +331,7 @@ def test_catalogue_change_is_noted(tmp_path: Path) -> None:
                         encoding="utf-8")
     paths = report.write_report(root, tmp_path / "o", load_catalogue(cat_path))
     html = paths["html"].read_text(encoding="utf-8")
-    assert "the current catalogue says ≤ 0.01" in html
+    assert "the current catalogue says ≤ 0.01" in html and "the verdict shown is the run" in html
 
 
 # --- figures and time series ---------------------------------------------------------------

@@ -46,7 +46,7 @@ def test_every_referenced_requirement_has_its_verdict(rendered: tuple[Path, str]
     doc = lxml.html.fromstring((results / "report.html").read_text(encoding="utf-8"))
     for path in SCENARIOS:
         sc = load_scenario(path)
-        recorded = {v["id"]: v["passed"] for v in json.loads(
+        recorded = {v["id"]: v for v in json.loads(
             (results / sc.stem / "metrics.json").read_text(encoding="utf-8"))["verdicts"]}
         section = doc.get_element_by_id(sc.stem)
         shown = {}
@@ -54,7 +54,10 @@ def test_every_referenced_requirement_has_its_verdict(rendered: tuple[Path, str]
             cells = [c.text_content().strip() for c in tr.xpath("./td")]
             shown[cells[0]] = cells[-1]
         for rid in sc.requirements:
-            assert shown[rid] == ("PASS" if recorded[rid] else "FAIL"), rid
+            v = recorded[rid]
+            word = {"pass": "PASS", "fail": "FAIL", "not_evaluable": "NOT EVALUABLE",
+                    "deviation": f"ACCEPTED DEVIATION ({v['deviation']})"}[v["status"]]
+            assert shown[rid] == word, rid
 
 
 def test_traceability_and_images(rendered: tuple[Path, str]) -> None:
@@ -73,7 +76,10 @@ def test_traceability_and_images(rendered: tuple[Path, str]) -> None:
         assert not Path(runj["scenario"]["path"]).is_absolute()
     assert str(REPO) not in html  # no absolute paths of this machine
     imgs = doc.xpath("//img")
-    assert len(imgs) == len(SCENARIOS) + 1  # one Figure 4 per scenario (+ the manual baseline)
+    # the paper's Figure 4 with S1 | S2 | S3 side by side and the manual baseline's own Figure
+    # 4 (no regression evidence in this folder: no regression figures)
+    alts = sorted(i.get("alt", "")[:22] for i in imgs)
+    assert len(imgs) == 2 and alts[1].startswith("The paper's Figure 4"), alts
     for img in imgs:
         raw = base64.b64decode(img.get("src").split(",", 1)[1], validate=True)
         assert raw.startswith(PNG_MAGIC)
@@ -144,10 +150,20 @@ def test_junit_matches_the_verdicts(rendered: tuple[Path, str]) -> None:
     root = ET.parse(results / "junit.xml").getroot()
     summary = json.loads((results / "summary.json").read_text(encoding="utf-8"))
     for stem, sc in summary["scenarios"].items():
-        suite = next(s for s in root.iter("testsuite") if s.get("name") == stem)
-        failed = {c.get("name") for c in suite.iter("testcase")
-                  if c.find("failure") is not None}
-        assert failed == {v["id"] for v in sc["verdicts"] if not v["passed"]}
+        suite = next(s for s in root.iter("testsuite")
+                     if s.get("name") == f"scmil.scenario.{stem}")
+        cases = {c.get("name"): c for c in suite.iter("testcase") if c.get("name") != "RUN"}
+        # docs/results-format.md, "JUnit": fail and not evaluable are failures (typed), an
+        # accepted deviation is skipped with its id
+        shown = {}
+        for rid, c in cases.items():
+            f, skip = c.find("failure"), c.find("skipped")
+            shown[rid] = ("not_evaluable" if f is not None and f.get("type") == "not_evaluable"
+                          else "fail" if f is not None else "deviation" if skip is not None
+                          else "pass")
+        status = {v["id"]: v.get("status") or ("pass" if v["passed"] else "fail")
+                  for v in sc["verdicts"]}
+        assert shown == status
 
 
 def test_replay_from_the_csv_and_row_alignment(tmp_path: Path) -> None:

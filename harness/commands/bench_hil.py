@@ -167,5 +167,7 @@ def main(argv: list[str] | None = None) -> int:
             r = bench(args.duration, kill_at, args.bus, Path(tmp), args.rt_priority)
     _print(r)
     if args.json is not None:
-        args.json.write_text(json.dumps(r, indent=2) + "\n", encoding="utf-8")
+        # the goals it was judged against travel with the figures (the V&V report reads them)
+        args.json.write_text(json.dumps({**r, "goals": GOALS}, indent=2) + "\n",
+                             encoding="utf-8")
     return 0

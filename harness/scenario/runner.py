@@ -211,7 +211,9 @@ def cpu_model() -> str:
 
 def provenance() -> dict[str, Any]:
     """Tool versions, platform, date and git state for run.json (every command that writes one)."""
-    return {"versions": _versions(),
+    from fmus.build import build_flags
+
+    return {"versions": _versions(), "build_flags": build_flags(),
             "platform": {"system": platform.platform(), "python": sys.version.split()[0],
                          "machine": platform.machine(), "cpu": cpu_model()},
             "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),

@@ -19,6 +19,8 @@ source = "project"
 metric = "t_driver_abs_max"
 op = "<="
 limit = 6.0
+kind = "reproduction"
+stl = "always(abs(T_driver) <= 6)"
 """
 
 
@@ -56,6 +58,17 @@ CASES = [
     ("id-number", _e('id = "X-1"', "id = 3"), ("requirement #1", "key 'id'")),
     ("duplicate-id", ENTRY + "\n" + ENTRY, ("'X-1'", "duplicate id")),
     ("text-blank", _e('text = "peak driver torque"', 'text = "   "'), ("'X-1'", "key 'text'")),
+    ("kind-unknown", _e('kind = "reproduction"', 'kind = "nice"'), ("'X-1'", "key 'kind'")),
+    ("kind-missing", _e('kind = "reproduction"\n', ""), ("'X-1'", "missing key 'kind'")),
+    ("stl-syntax", _e('stl = "always(abs(T_driver) <= 6)"', 'stl = "always((T_driver <= 6)"'),
+     ("'X-1'", "key 'stl'", "not a valid STL formula")),
+    ("stl-placeholder", _e('stl = "always(abs(T_driver) <= 6)"',
+                           'stl = "always[{t_lunch}:1](T_driver <= 6)"'),
+     ("'X-1'", "key 'stl'", "unknown placeholder")),
+    ("no-monitor", _e('stl = "always(abs(T_driver) <= 6)"\n', ""),
+     ("'X-1'", "'stl'", "'independent'")),
+    ("independent-unknown", _e('stl = "always(abs(T_driver) <= 6)"', 'independent = "magic"'),
+     ("'X-1'", "key 'independent'", "unknown second implementation")),
 ]
 
 

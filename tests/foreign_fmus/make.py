@@ -100,3 +100,11 @@ def strip_model_description(fmu: Path) -> None:
 def build_all(out: Path) -> dict[str, Path]:
     out.mkdir(parents=True, exist_ok=True)
     return {"SaeCar": sae_car(out), "BareCar": bare_car(out), "FaultyCar": faulty_car(out)}
+
+
+if __name__ == "__main__":  # `make run`'s third-party-FMU evidence: python make.py OUT_DIR
+    import sys
+
+    if len(sys.argv) != 2:
+        sys.exit("usage: python tests/foreign_fmus/make.py OUT_DIR")
+    build_all(Path(sys.argv[1]))
