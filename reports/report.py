@@ -188,6 +188,31 @@ def _figures(res: ScenarioResult, series: Series, marks: list[Any], lane: float,
             for cap, p, embed in zip(caps, (fig4, bird), (True, False), strict=True)]
 
 
+def deviation_rows(results: list[ScenarioResult]) -> list[dict[str, Any]]:
+    """The deviation register (reports/deviations.toml) as the document lists it: each entry
+    with the verdicts of these results it covers (measured value, limit), or why none does."""
+    from reports.deviations import load_register
+
+    used: dict[str, list[str]] = {}
+    for r in results:
+        for v in r.verdicts:
+            if v.deviation:
+                used.setdefault(v.deviation, []).append(
+                    f"{r.stem}: {v.measured_text()}, required {v.limit_text()}")
+    stems = {r.stem for r in results}
+    rows = []
+    for d in load_register().values():
+        if d.id in used:
+            covers = used[d.id]
+        elif d.scenario in stems:
+            covers = ["not used by these results: the requirement passes here (remove the entry "
+                      "once it passes for good)"]
+        else:
+            covers = [f"scenario {d.scenario} is not in these results"]
+        rows.append({**d.to_dict(), "covers": covers})
+    return rows
+
+
 def _cached(fig_dir: Path, name: str, key_parts: tuple[Any, ...], draw: Any,
             svg: bool = True) -> Path:
     """``fig_dir/name.png`` (+ ``.svg``) drawn by ``draw(png, svg_or_None)`` unless a ``.key``
@@ -698,6 +723,7 @@ def write_report(results_dir: str | Path, out_dir: str | Path | None = None,
         "matrix": requirements_table(views, cat, extras), "uncovered": uncovered,
         "common": common, "differ": differ, "reproduction": _reproduction(results, cat), "can": can,
         "paper_figure": paper_figure(views, fig_dir, out),
+        "deviations": deviation_rows(results),
         "regression_figures": regression_figures(results_dir, views, fig_dir, out),
         **parts,
     }

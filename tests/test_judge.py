@@ -255,3 +255,31 @@ def test_verdict_round_trips_through_json() -> None:
     assert back.monitor["robustness"] == pytest.approx(v.monitor["robustness"])
     old = {"id": "R", "metric": "ay_abs_max", "op": "<=", "limit": 6, "passed": True}
     assert Verdict.from_dict(old).status == "pass"
+
+
+def test_the_verdict_chain_catches_a_tampered_verdict(built_fmus, tmp_path: Path) -> None:
+    """`scmil validate --results`: the recorded verdicts of a real run are re-judged from its
+    own series and checked by their monitors; a verdict edited in metrics.json is caught."""
+    import contextlib
+    import io
+    import json
+
+    from harness.commands import run
+    from harness.validation.verdict_chain import check_verdict_chain
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert run.main(["lane_keep_curve", "--out", str(tmp_path), "--no-progress",
+                         "--no-figure"]) == 0
+    rows = {r.id: r for r in check_verdict_chain(tmp_path).rows}
+    assert rows["VC-lane_keep_curve-REJUDGE"].status == "pass"
+    assert rows["VC-lane_keep_curve-MONITOR"].status == "pass"
+    assert all(rows[f"VC-STL-{k}"].status == "pass" for k in range(1, 5))
+    path = tmp_path / "lane_keep_curve" / "metrics.json"
+    doc = json.loads(path.read_text(encoding="utf-8"))
+    doc["verdicts"][0]["measured"] = 0.5  # LK-EY: a value the series does not give
+    doc["verdicts"][1]["monitor"]["agrees"] = False
+    path.write_text(json.dumps(doc), encoding="utf-8")
+    rows = {r.id: r for r in check_verdict_chain(tmp_path).rows}
+    assert rows["VC-lane_keep_curve-REJUDGE"].status == "fail"
+    assert "LK-EY" in rows["VC-lane_keep_curve-REJUDGE"].reason
+    assert rows["VC-lane_keep_curve-MONITOR"].status == "fail"

@@ -15,6 +15,7 @@ import fnmatch
 import hashlib
 import io
 import json
+import os
 import re
 import shutil
 import tomllib
@@ -36,7 +37,11 @@ from reports.qualification_case import Sources, build_chapter, load_tests, tally
 from reports.units_fmt import human, human_text
 
 REPO = Path(__file__).resolve().parents[1]
-RESULTS = REPO / "results"
+#: the results of the main job: `make run` writes results/, `.ci/run` results/ci (and says so
+#: with SCMIL_RESULTS); CI must find them, a developer without a `make run` skips
+RESULTS = Path(os.environ.get("SCMIL_RESULTS") or next(
+    (p for p in (REPO / "results", REPO / "results" / "ci")
+     if (p / "overtake_high_risk" / "run.json").is_file()), REPO / "results"))
 MAX_PAGES = 20
 VERDICT_WORDS = re.compile(r"PASS|FAIL|NOT EVALUABLE|ACCEPTED DEVIATION|DEVIATION|NOT RUN|INPUT")
 CHAPTER = ("Tool qualification (ISO 26262-8 §11)", "Safety context",
@@ -58,6 +63,8 @@ def _squash(text: str) -> str:
 @pytest.fixture(scope="module")
 def document(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     if not (RESULTS / "overtake_high_risk" / "run.json").is_file():
+        if os.environ.get("CI"):
+            pytest.fail(f"no results of the main job in {RESULTS} (set SCMIL_RESULTS)")
         pytest.skip(f"no make run results in {RESULTS}")
     try:
         import weasyprint  # noqa: F401
