@@ -130,7 +130,14 @@ def distributions() -> list[Distribution]:
     """Every distribution importable from this interpreter, once per name (the first one on
     ``sys.path`` wins, as for imports), sorted by name."""
     seen: dict[str, Distribution] = {}
+    by_name: dict[str, list[Any]] = {}
     for dist in metadata.distributions():
+        by_name.setdefault(_canonical(dist.metadata["Name"] or "?"), []).append(dist)
+    # a source tree's own *.egg-info (setuptools' editable build leaves one beside the sources,
+    # found first when the tree is the working directory) says less than the installed
+    # dist-info of the same name: prefer the one pip recorded how it was installed
+    ordered = [next((d for d in ds if _direct_url(d)), ds[0]) for ds in by_name.values()]
+    for dist in ordered:
         name = dist.metadata["Name"] or "?"
         key = _canonical(name)
         if key in seen:

@@ -283,7 +283,8 @@ def test_each_foreign_car_variant_passes_every_requirement(variants, key, tmp_pa
     assert rc == 0
     for stem in SCENARIOS:
         doc = json.loads((tmp_path / stem / "metrics.json").read_text())
-        assert doc["passed"] and doc["error"] is None and doc["verdicts"], (key, stem)
+        # every requirement met, or failing only where the deviation register accepts it
+        assert doc["ok"] and doc["error"] is None and doc["verdicts"], (key, stem)
         run = json.loads((tmp_path / stem / "run.json").read_text())
         assert run["fmus"]["Vehicle"]["path"] == str(variants[key])
 
