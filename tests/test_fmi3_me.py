@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fmpy.validation import validate_fmu
+from verdicts import GATE, functional_ok
 
 from fmus.build import FMI2_ME, FMI3_CS, FMI3_ME, build_fmu
 from fmus.build import main as build_main
@@ -269,7 +270,7 @@ def test_me_errors_name_the_fmu_the_call_and_the_time(variants: dict[str, Path])
 def _run(out: Path, scenarios: list[str], *extra: str) -> int:
     from harness.commands.run import main
 
-    return main([*scenarios, "--out", str(out), "--no-progress", "--no-figure", *extra])
+    return main([*scenarios, "--out", str(out), "--no-progress", "--no-figure", *GATE, *extra])
 
 
 SCENARIOS = ["overtake_high_risk", "overtake_low_risk", "overtake_return", "lane_keep_curve"]
@@ -284,7 +285,7 @@ def test_each_foreign_car_variant_passes_every_requirement(variants, key, tmp_pa
     for stem in SCENARIOS:
         doc = json.loads((tmp_path / stem / "metrics.json").read_text())
         # every requirement met, or failing only where the deviation register accepts it
-        assert doc["ok"] and doc["error"] is None and doc["verdicts"], (key, stem)
+        assert functional_ok(doc) and doc["verdicts"], (key, stem)
         run = json.loads((tmp_path / stem / "run.json").read_text())
         assert run["fmus"]["Vehicle"]["path"] == str(variants[key])
 

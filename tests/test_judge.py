@@ -269,7 +269,7 @@ def test_the_verdict_chain_catches_a_tampered_verdict(built_fmus, tmp_path: Path
 
     with contextlib.redirect_stdout(io.StringIO()):
         assert run.main(["lane_keep_curve", "--out", str(tmp_path), "--no-progress",
-                         "--no-figure"]) == 0
+                         "--no-figure", "--gate", "functional"]) == 0
     rows = {r.id: r for r in check_verdict_chain(tmp_path).rows}
     assert rows["VC-lane_keep_curve-REJUDGE"].status == "pass"
     assert rows["VC-lane_keep_curve-MONITOR"].status == "pass"

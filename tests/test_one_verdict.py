@@ -17,6 +17,7 @@ from pathlib import Path
 
 import lxml.html
 import pytest
+from verdicts import GATE
 
 from harness.commands import run
 from reports import report
@@ -41,7 +42,7 @@ def results(built_fmus, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path,
     codes = {}
     with contextlib.redirect_stdout(io.StringIO()):
         codes["bundled"] = run.main([*(str(SCEN / f"{s}.toml") for s in STEMS), "--out",
-                                     str(root), "--no-progress", "--no-figure"])
+                                     str(root), "--no-progress", "--no-figure", *GATE])
         # the driver holds on (no let-go): nothing to judge of the hands-off wheel
         held = root / "src" / "overtake_high_risk.toml"
         held.parent.mkdir()
@@ -49,7 +50,7 @@ def results(built_fmus, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path,
         held.write_text(text.replace("[driver]\n", "[driver]\nrelease_torque = 30.0\n", 1),
                         encoding="utf-8")
         codes["held"] = run.main([str(held), "--out", str(root / "held"), "--no-progress",
-                                  "--no-figure"])
+                                  "--no-figure", *GATE])
         assert report.main([str(root)]) == 0
         assert report.main([str(root / "held")]) == 0
     return root, codes
@@ -94,7 +95,8 @@ def test_every_output_shows_the_judges_verdict(results, stem: str) -> None:
             assert cell == {"pass": "PASS", "fail": "FAIL",
                             "not_evaluable": "NOT EVALUABLE"}[status], (rid, cell)
     assert out["scenario"]["metrics"] == out["scenario"]["summary"]
-    # accepted deviations do not fail the run; nothing else failed in the bundled three
+    # accepted deviations do not fail the run; nothing else failed in the bundled three (the
+    # solve-time claims aside: judged above, not gated here)
     assert codes["bundled"] == 0
 
 

@@ -21,7 +21,7 @@ def _load(folder: Path) -> tuple[dict, dict, np.ndarray]:
 def test_high_risk_over_can_meets_its_requirements(built_fmus, tmp_path: Path) -> None:
     args = ["overtake_high_risk", "--no-progress", "--no-figure", "--out"]
     code_can = main([*args, str(tmp_path / "can"), "--can-link"])
-    assert main([*args, str(tmp_path / "direct")]) == 0
+    assert main([*args, str(tmp_path / "direct"), "--gate", "functional,reproduction,input"]) == 0
     m_can, run_can, ts = _load(tmp_path / "can" / "overtake_high_risk")
     m_dir, run_dir, _ = _load(tmp_path / "direct" / "overtake_high_risk")
     assert "CAN" in run_can["link"] and "direct" in run_dir["link"]

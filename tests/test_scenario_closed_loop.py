@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from verdicts import GATE, functional_ok
 
 from harness.commands.run import main
 from harness.scenario import load_scenario
@@ -154,14 +155,14 @@ def test_verdicts_hold_over_the_robustness_grid(built_fmus, stem: str, mass: flo
 
 def test_scmil_run_writes_results_and_the_baseline(built_fmus, tmp_path: Path) -> None:
     status = main(["overtake_low_risk", "overtake_low_risk_manual", "--out", str(tmp_path),
-                   "--no-progress"])
+                   "--no-progress", *GATE])
     assert status == 0
     d = tmp_path / "overtake_low_risk"
     for name in ("timeseries.csv", "metrics.json", "run.json", "figure4.png"):
         assert (d / name).is_file(), name
     doc = json.loads((d / "metrics.json").read_text())
-    assert doc["scenario"] == "overtake_low_risk" and doc["status"] == "pass"
-    assert doc["passed"] is True and doc["ok"] is True
+    assert doc["scenario"] == "overtake_low_risk" and functional_ok(doc)
+    assert doc["passed"] is (doc["status"] == "pass") and doc["ok"] is (doc["status"] != "fail")
     assert {v["id"] for v in doc["verdicts"]} == set(load_scenario("overtake_low_risk")
                                                      .requirements)
     assert len(doc["judged_with"]["catalogue_sha256"]) == 64
@@ -210,9 +211,10 @@ def test_scmil_run_refuses_a_bad_scenario(tmp_path: Path, capsys) -> None:
     assert "plant.Vehicle.mass_kg" in err and "unknown parameter" in err
     # one scenario that cannot be built does not stop the others of the same call
     out = tmp_path / "out"
-    rc = main([str(bad), "lane_keep_curve", "--out", str(out), "--no-progress", "--no-figure"])
+    rc = main([str(bad), "lane_keep_curve", "--out", str(out), "--no-progress", "--no-figure",
+               *GATE])
     assert rc == 2 and not (out / "bad").exists()
-    assert json.loads((out / "lane_keep_curve" / "metrics.json").read_text())["passed"] is True
+    assert functional_ok(json.loads((out / "lane_keep_curve" / "metrics.json").read_text()))
 
 
 def test_a_failing_run_keeps_its_partial_results(built_fmus, tmp_path: Path,

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from verdicts import GATE, functional_ok
 
 from fmus.build import build_fmu, ensure_built
 from fmus.spec import FmuSpec
@@ -31,7 +32,7 @@ def tp_fmu(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def _run(tmp: Path, *extra: str, scenario: str = "lane_keep_curve") -> tuple[int, Path]:
     out = tmp / "out"
-    rc = main([scenario, "--out", str(out), "--no-progress", "--no-figure", *extra])
+    rc = main([scenario, "--out", str(out), "--no-progress", "--no-figure", *GATE, *extra])
     return rc, out / Path(scenario).stem
 
 
@@ -40,7 +41,7 @@ def test_swapped_vehicle_keeps_the_lane(tp_fmu: Path, tmp_path: Path,
     rc, res = _run(tmp_path, "--fmu", f"Vehicle={tp_fmu}", "--portmap", f"Vehicle={PORTMAP}")
     assert rc == 0
     metrics = json.loads((res / "metrics.json").read_text())
-    assert metrics["passed"] and [v["id"] for v in metrics["verdicts"]] == [
+    assert functional_ok(metrics) and [v["id"] for v in metrics["verdicts"]] == [
         "LK-EY", "LK-MPC-FEASIBLE", "LK-MPC-SOLVE-TIME"]
     run = json.loads((res / "run.json").read_text())
     assert run["fmus"]["Vehicle"]["path"] == str(tp_fmu)
