@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.inputs import finite_signals, read_json
+from harness.inputs import finite_signals
 from harness.outputs import atomic_path
 from reports.regress import (
     REPO_BASELINES,
@@ -24,6 +24,7 @@ from reports.regress import (
     baseline_path,
     compare_signal,
     downsample,
+    incomplete_reason,
     load_tolerances,
     read_baseline,
 )
@@ -43,10 +44,11 @@ def _downsample(result: Series, tols: Tolerances, source: Path) -> Series:
 
 
 def _check_completed(folder: Path) -> None:
-    """A baseline is only made from a run that completed (run.json says so)."""
-    run = read_json(folder / "run.json", "results file", RegressError)
-    if run.get("completed") is False or run.get("error"):
-        raise RegressError(f"the run did not complete ({run.get('error') or 'no reason'}); "
+    """A baseline is only made from a run that completed (run.json says so; the rule of
+    ``scmil regress``, :func:`reports.regress.incomplete_reason`)."""
+    reason = incomplete_reason(folder)
+    if reason is not None:
+        raise RegressError(f"the run of scenario {folder.name!r} did not complete ({reason}); "
                            "a baseline is only made from a complete run",
                            where=f"{folder / 'run.json'}: completed")
 

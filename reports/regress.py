@@ -7,7 +7,12 @@ signal must stay inside a tube around its baseline (the csv-compare algorithm FM
 where ``range`` is the baseline's max - min. A time tolerance lets edges move a little in time
 without a huge vertical tolerance. The widths live in ``tests/baselines/tolerances.toml``.
 
-Exit status: 0 every signal inside its tube, 1 some signal deviates (named), 2 bad input.
+A scenario whose ``run.json`` says the run did not complete (``completed: false`` or an
+``error``) fails whatever its signals do: an incomplete run never passes (the verdict
+``completed`` names the reason).
+
+Exit status: 0 every signal inside its tube, 1 some signal deviates or a run is incomplete
+(named), 2 bad input.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ import numpy as np
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
 from harness.errors import UserError
-from harness.inputs import check_size, number, pair, read_toml, table
+from harness.inputs import check_size, number, pair, read_json, read_toml, table
 from harness.outputs import atomic_path
 from reports.junit import NOT_MEASURED, Case, Suite, write_junit
 from reports.results import ResultsError, scenario_folders
@@ -277,6 +282,24 @@ def compare_scenario(stem: str, result: Series, base: Series, tols: Tolerances
     return out
 
 
+#: the pseudo-signal of a run that did not complete (one failing verdict per scenario)
+INCOMPLETE = "completed"
+
+
+def incomplete_reason(folder: Path) -> str | None:
+    """Why ``folder/run.json`` says its run did not complete (``completed: false`` or an
+    ``error``), else None; a ``completed`` that is not true / false is a ResultsError."""
+    path = folder / "run.json"
+    run = read_json(path, "results file", ResultsError)
+    completed = run.get("completed", True)
+    if not isinstance(completed, bool):
+        raise ResultsError(f"expected true or false, got {completed!r}",
+                           where=f"{path}: completed")
+    if completed is False or run.get("error"):
+        return str(run.get("error") or "no reason recorded")
+    return None
+
+
 def regress(results_dir: str | Path, baselines: str | Path = REPO_BASELINES,
             tolerances: str | Path | None = None) -> dict[str, list[SignalVerdict]]:
     """Verdicts per signal for every scenario in ``results_dir`` (raises RegressError)."""
@@ -291,8 +314,15 @@ def regress(results_dir: str | Path, baselines: str | Path = REPO_BASELINES,
         csv = folder / "timeseries.csv"
         if not csv.exists():
             raise ResultsError(f"{folder}: missing timeseries.csv")
-        verdicts[folder.name] = compare_scenario(folder.name, read_timeseries(csv),
-                                                 read_baseline(bpath, tols), tols)
+        reason = incomplete_reason(folder)
+        vs = compare_scenario(folder.name, read_timeseries(csv), read_baseline(bpath, tols),
+                              tols)
+        if reason is not None:  # whatever its signals do, a partial run is never a pass
+            vs.insert(0, SignalVerdict(
+                scenario=folder.name, signal=INCOMPLETE, passed=False,
+                reason=f"the run did not complete ({reason}; {folder / 'run.json'}): an "
+                       "incomplete run never passes"))
+        verdicts[folder.name] = vs
     return verdicts
 
 
@@ -360,7 +390,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{stem}: {n_ok}/{len(vs)} signals inside their tubes")
         for v in vs:
             print(v.line())
-        bad = [v.signal for v in vs if not v.passed]
+        bad = ["incomplete run" if v.signal == INCOMPLETE else v.signal
+               for v in vs if not v.passed]
         if bad:
             failed[stem] = bad
     if args.junit:

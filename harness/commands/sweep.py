@@ -15,6 +15,8 @@ for a bad sweep file or command line, 130 when interrupted (143 on SIGTERM; what
 from __future__ import annotations
 
 import argparse
+import os
+import re
 import signal
 import sys
 from collections.abc import Mapping
@@ -37,6 +39,36 @@ def fmus_for_sweep(overrides: Mapping[str, Path]) -> tuple[dict[str, Path], dict
     own = [m for m in FMU_MODELS if m not in overrides]
     paths = {**(ensure_built(own) if own else {}), **overrides}
     return paths, {m: sha256_file(p) for m, p in paths.items()}
+
+
+#: a Dask scheduler address: [scheme://]host:port (the form only; reaching it is Dask's job)
+SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
+_ADDRESS = re.compile(r"^(?:(?P<scheme>[A-Za-z][A-Za-z0-9+.-]*)://)?"
+                      r"(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(?P<port>[0-9]{1,5})$")
+
+
+def check_scheduler(address: str) -> str:
+    """``--scheduler``: ``[tcp|tls|ws|wss|ucx://]HOST:PORT`` with a port in 1..65535."""
+    m = _ADDRESS.match(address)
+    form = (f"expected [SCHEME://]HOST:PORT, e.g. tcp://head:8786 (schemes: "
+            f"{', '.join(SCHEDULER_SCHEMES)})")
+    if m is None:
+        raise ConfigError(f"{address!r}: {form}", where="--scheduler")
+    if m["scheme"] is not None and m["scheme"] not in SCHEDULER_SCHEMES:
+        raise ConfigError(f"{address!r}: unknown scheme {m['scheme']!r}; {form}",
+                          where="--scheduler")
+    if not 1 <= int(m["port"]) <= 65535:
+        raise ConfigError(f"{address!r}: port {m['port']} is not in 1..65535",
+                          where="--scheduler")
+    return address
+
+
+def _check_fmus(overrides: Mapping[str, Path]) -> None:
+    """Every ``--fmu`` archive, before anything is built or hashed (a broken one: one line)."""
+    from harness.fmi.fmu_unit import check_archive
+
+    for path in overrides.values():
+        check_archive(path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -63,14 +95,24 @@ def main(argv: list[str] | None = None) -> int:
         "every FMU in the worker process (a crash kills the worker: the run is retried once, "
         "then recorded as crashed)")
     args = ap.parse_args(argv)
+    # every option, the --fmu archives and the --out folder are checked before any work
     check_fmu_timeout(args)
-    if args.workers is not None and args.workers < 1:
-        raise ConfigError(f"--workers {args.workers}: must be >= 1")
+    max_workers = 4 * (os.cpu_count() or 1)  # processes of this machine; runs are CPU-bound
+    if args.workers is not None and not 1 <= args.workers <= max_workers:
+        raise ConfigError(f"{args.workers}: must be in 1..{max_workers} (4 x the cores of "
+                          "this machine; a bigger cluster: --scheduler)", where="--workers")
     if args.workers is not None and args.scheduler:
         raise ConfigError("--workers: the cluster of --scheduler has its own workers")
+    if args.scheduler is not None:
+        check_scheduler(args.scheduler)
     if args.worst < 1:
         raise ConfigError(f"--worst {args.worst}: must be >= 1")
-    paths, hashes = fmus_for_sweep(_model_paths(args.fmu, "--fmu"))
+    from harness.sweep.store import Store
+
+    Store(args.out).check()  # a file, a broken sweep.json: refused before the sweep is planned
+    overrides = _model_paths(args.fmu, "--fmu")
+    _check_fmus(overrides)
+    paths, hashes = fmus_for_sweep(overrides)
     # decided here, where fmus/build is: a worker sees only cached copies named by hash
     isolate = {m: (not project_built(p)) if args.isolate is None else args.isolate
                for m, p in paths.items()}
@@ -103,8 +145,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"interrupted: {out.ran} runs recorded; run the same command to finish",
               file=sys.stderr)
         return 143 if terminated else 130
-    from harness.sweep.store import Store
-
     table = Store(args.out).read()
     statuses = table.column("status").to_pylist() if table is not None else []
     bad = sum(s in ("aborted", "crashed") for s in statuses)

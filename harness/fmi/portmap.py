@@ -41,7 +41,11 @@ parameter, or a variable with ``initial = "exact"/"approx"`` whose start value m
 FMU value is ``(canonical - offset) / scale``), or ``pose = "own"``, ``speed = "preroll"``,
 ``preroll_time``. Without the section the runner sets the parameters ``x0, y0, psi0, vx0``
 (through ``[parameters]`` aliases), as the project's own FMUs expect; a map that settles neither
-way is refused by :func:`initial_plan` with the options that fix it.
+way is refused by :func:`initial_plan` with the options that fix it. Only a vehicle's map has
+the section (one that binds the pose outputs ``x``, ``y``, ``psi``): in the map of a model
+without that initial state (Steering, the controller) it would be ignored, so it is refused.
+One FMU variable takes one value: two ``[initial]`` entries bound to the same variable, or one
+bound to a variable a ``[parameters]`` alias also sets, are refused naming both.
 
 :func:`bind` resolves a map against a model description: a missing or mistyped variable, a
 wrong causality or type, or a unit different from the one the FMU declares is a
@@ -200,6 +204,12 @@ def load_portmap(path: str | Path) -> PortMap:
     if not isinstance(params, dict) or not all(isinstance(v, str) for v in params.values()):
         raise PortMapError(f"{src}: [parameters] must map names to FMU variable names (strings)")
     initial = _initial(data["initial"], src) if "initial" in data else None
+    pose = {"x", "y", "psi"} & {b.name for b in sections["outputs"]}
+    if initial is not None and not pose:
+        raise PortMapError(f"{src}: [initial]: this map binds none of the vehicle pose outputs "
+                           "x, y, psi, so it is not a vehicle's map, and only a vehicle has the "
+                           "initial pose and speed [initial] sets (a Steering or controller "
+                           "FMU starts from its own start values): remove the section")
     return PortMap(sections["inputs"], sections["outputs"], dict(params), model, path, initial,
                    options)
 
@@ -427,6 +437,15 @@ def initial_plan(pm: PortMap, md: Any, fmu_path: str | Path) -> InitialPlan:
     if ini.preroll and not ini.pose_own:
         problems.append("speed = \"preroll\" moves the car before t = 0, so the pose must be "
                         "mapped from where it ends: set pose = \"own\"")
+    taken: dict[str, str] = {var: f"[parameters] {alias}" for alias, var in pm.parameters.items()}
+    for key, b in ini.values.items():
+        if pm.parameters.get(LEGACY_INITIAL[key]) == b.variable:
+            continue  # the legacy alias of this very quantity (x0 for x): the same value
+        if b.variable in taken:  # one variable, two values: which one would win?
+            problems.append(f"{key} is bound to FMU variable {b.variable!r}, which "
+                            f"{taken[b.variable]} also sets: each initial quantity needs a "
+                            "variable of its own")
+        taken.setdefault(b.variable, f"[initial] {key}")
     if problems:
         raise PortMapError(f"{where}: [initial]: " + "; ".join(problems))
     return InitialPlan(False, dict(ini.values), ini.pose_own, ini.preroll, ini.preroll_time)

@@ -9,6 +9,10 @@ loop's command frames (``T_assist``, ``LoHA``, ``LoSA``) are compared with the r
 through the regression tubes of ``scmil regress`` (``reports.regress.compare_signal`` with
 ``tests/baselines/tolerances.toml``). A loop that reads the same frames at the same steps
 reproduces its commands to rounding; a changed controller, vehicle or supervision does not.
+
+A trace that is not whole (cut short, never closed by its writer) is refused
+(:func:`harness.can.trace.read_trace`); recorded command frames the replay cannot compare
+(the scenario ends before the trace does) are a failure, listed as a verdict of their own.
 """
 
 from __future__ import annotations
@@ -91,6 +95,7 @@ class ReplayResult:
     n_recorded: int
     n_replayed: int
     run: Any  # harness.scenario.runner.RunResult
+    notes: list[str] = dataclasses.field(default_factory=list)
 
     @property
     def passed(self) -> bool:
@@ -105,16 +110,24 @@ def replay(trace: str | Path, scenario: Any, out_root: str | Path | None = None,
     supervision and ``max_round_trip`` decide the faults; default ``harness/can/hil.toml``).
     """
     from harness.scenario.runner import run_scenario
-    from reports.regress import REPO_BASELINES, compare_signal, load_tolerances
+    from reports.regress import (
+        REPO_BASELINES,
+        SignalVerdict,
+        compare_signal,
+        load_tolerances,
+    )
 
     trace = Path(trace)
     where = str(trace)
-    if not trace.is_file():
+    if not trace.exists():
         raise ReplayError("no such trace file", where)
-    try:
-        msgs = read_trace(trace)
-    except Exception as e:  # python-can's readers raise several error types on bad files
-        raise ReplayError(f"cannot read the trace: {type(e).__name__}: {e}", where) from e
+    # every input before the run: the tubes, then the trace (whole, or refused)
+    tols = load_tolerances(Path(tolerances) if tolerances else REPO_BASELINES / "tolerances.toml")
+    missing = [s for s in SIGNALS if s not in tols.signals]
+    if missing:
+        raise ReplayError(f"no tube for {', '.join(missing)} (the replay compares "
+                          f"{', '.join(SIGNALS)})", str(tols.path))
+    msgs = read_trace(trace)
     db = CanDatabase()
     rec = split_trace(msgs, db, where)
     recorded = step_commands(rec.commands)
@@ -133,7 +146,10 @@ def replay(trace: str | Path, scenario: Any, out_root: str | Path | None = None,
     replayed = [db.decode(m)[1] for m in sent[:n]]
     if len(replayed) < 2:
         raise ReplayError(f"the replayed loop sent {len(replayed)} command frame(s)", where)
-    tols = load_tolerances(Path(tolerances) if tolerances else REPO_BASELINES / "tolerances.toml")
+    notes = []
+    if n * CYCLE < scenario.duration - CYCLE / 2:
+        notes.append(f"the trace covers {n * CYCLE:g} s of the scenario's {scenario.duration:g} "
+                     "s (the recorded run stopped early): only that part is compared")
     t_rec = np.arange(n) * CYCLE
     t_rep = np.arange(len(replayed)) * CYCLE
     verdicts = []
@@ -142,4 +158,10 @@ def replay(trace: str | Path, scenario: Any, out_root: str | Path | None = None,
         y_rep = np.array([c[name] for c in replayed]) if replayed else np.zeros(0)
         verdicts.append(compare_signal(sc.stem, name, t_rep, y_rep, t_rec, y_rec,
                                        tols.signals[name]))
-    return ReplayResult(verdicts, n, len(replayed), run)
+    if len(replayed) < n:  # frames the trace has and the replay cannot compare: not a pass
+        verdicts.append(SignalVerdict(
+            scenario=sc.stem, signal="command frames", passed=False,
+            reason=f"{n - len(replayed)} of the {n} recorded command frames were not replayed "
+                   f"(the replay ended at {len(replayed) * CYCLE:g} s, the trace at "
+                   f"{n * CYCLE:g} s): they cannot be compared"))
+    return ReplayResult(verdicts, n, len(replayed), run, notes)

@@ -93,6 +93,26 @@ _BINOPS = {ast.Add: lambda a, b: a + b, ast.Sub: lambda a, b: a - b,
 
 _ALLOWED = (ast.Expression, ast.BinOp, ast.UnaryOp, ast.Constant, ast.Name, ast.Attribute,
             ast.Subscript, ast.Load, ast.USub, ast.UAdd, *_BINOPS)
+#: longest ``[derive]`` expression and deepest nesting (operators, parentheses) accepted:
+#: Python's parser and the evaluator recurse, so a 10 000-deep expression must be refused
+#: before either sees it
+MAX_EXPRESSION_CHARS = 1000
+MAX_EXPRESSION_DEPTH = 100
+
+
+def _shown(text: str) -> str:
+    """The expression as quoted in a message (a long one cut, so one line stays readable)."""
+    return repr(text) if len(text) <= 60 else repr(text[:57] + "...")
+
+
+def _depth(tree: ast.AST) -> int:
+    """Nesting depth of ``tree``, measured without recursion."""
+    deepest, stack = 0, [(tree, 1)]
+    while stack:
+        node, d = stack.pop()
+        deepest = max(deepest, d)
+        stack.extend((c, d + 1) for c in ast.iter_child_nodes(node))
+    return deepest
 
 
 def _expr_path(node: ast.AST) -> str | None:
@@ -110,16 +130,28 @@ def _expr_path(node: ast.AST) -> str | None:
 
 
 def check_expression(text: str) -> ast.Expression:
-    """Parse an arithmetic expression (numbers, + - * /, parentheses, names, paths)."""
+    """Parse an arithmetic expression (numbers, + - * /, parentheses, names, paths) of at
+    most :data:`MAX_EXPRESSION_CHARS` characters and :data:`MAX_EXPRESSION_DEPTH` levels."""
+    if len(text) > MAX_EXPRESSION_CHARS:
+        raise PathError(f"{_shown(text)}: {len(text)} characters; an expression has at most "
+                        f"{MAX_EXPRESSION_CHARS}")
     try:
         tree = ast.parse(text, mode="eval")
     except SyntaxError as e:
-        raise PathError(f"{text!r}: not an expression ({e.msg})") from None
+        raise PathError(f"{_shown(text)}: not an expression ({e.msg})") from None
+    except (RecursionError, MemoryError):  # the parser's own stack: nesting far too deep
+        raise PathError(f"{_shown(text)}: nested too deeply (at most "
+                        f"{MAX_EXPRESSION_DEPTH} levels)") from None
+    depth = _depth(tree)
+    if depth > MAX_EXPRESSION_DEPTH:
+        raise PathError(f"{_shown(text)}: nested {depth} levels deep; at most "
+                        f"{MAX_EXPRESSION_DEPTH} (operators and parentheses)")
     for node in ast.walk(tree):
         ok = isinstance(node, _ALLOWED)
         if not ok:
-            raise PathError(f"{text!r}: only numbers, + - * /, parentheses, sweep variable "
-                            f"names and scenario paths are allowed (found {type(node).__name__})")
+            raise PathError(f"{_shown(text)}: only numbers, + - * /, parentheses, sweep "
+                            "variable names and scenario paths are allowed (found "
+                            f"{type(node).__name__})")
     return tree
 
 
@@ -132,7 +164,7 @@ def evaluate(text: str, names: Mapping[str, float], data: Mapping[str, Any]) -> 
             return ev(node.body)
         if isinstance(node, ast.Constant):
             if isinstance(node.value, bool) or not isinstance(node.value, int | float):
-                raise PathError(f"{text!r}: {node.value!r} is not a number")
+                raise PathError(f"{_shown(text)}: {node.value!r} is not a number")
             return float(node.value)
         if isinstance(node, ast.UnaryOp):
             v = ev(node.operand)
@@ -141,12 +173,12 @@ def evaluate(text: str, names: Mapping[str, float], data: Mapping[str, Any]) -> 
             return _BINOPS[type(node.op)](ev(node.left), ev(node.right))
         path = _expr_path(node)
         if path is None:
-            raise PathError(f"{text!r}: cannot read {ast.unparse(node)!r}")
+            raise PathError(f"{_shown(text)}: cannot read {ast.unparse(node)!r}")
         if path in names:
             return float(names[path])
         v = get_path(data, path)
         if isinstance(v, bool) or not isinstance(v, int | float):
-            raise PathError(f"{text!r}: {path} is {v!r}, not a number")
+            raise PathError(f"{_shown(text)}: {path} is {v!r}, not a number")
         return float(v)
 
     return ev(tree)

@@ -41,6 +41,11 @@ count = 8
 Runs = the grid (every combination of the list/range parameters) x the drawn points of the
 distribution parameters x the scenarios. Each run's scenario tables are the base scenario's
 with the values set at their paths, validated by the scenario loader before anything runs.
+
+Limits (docs/architecture.md, "Sweeps"): the number of runs is computed from the file
+before any array is drawn, and a sweep of more than :data:`MAX_RUNS` runs is refused naming
+the key that makes it that big; at most :data:`MAX_PARAMS` ``[[param]]``; a ``[derive]``
+expression of at most 1000 characters and 100 levels of nesting (:mod:`harness.sweep.paths`).
 """
 
 from __future__ import annotations
@@ -49,7 +54,6 @@ import hashlib
 import itertools
 import json
 import math
-import tomllib
 import warnings
 from collections.abc import Mapping
 from copy import deepcopy
@@ -60,6 +64,7 @@ from typing import Any
 import numpy as np
 
 from harness.errors import UserError
+from harness.inputs import read_toml
 from harness.scenario.bundled import SWEEP_DIR
 from harness.scenario.loader import Scenario, read_scenario_data, scenario_from_data
 from harness.sweep.paths import (
@@ -72,6 +77,12 @@ from harness.sweep.paths import (
 )
 
 DESIGNS = ("random", "lhs", "sobol", "saltelli")
+#: most runs one sweep may plan: each planned run holds its validated scenario tables
+#: (~5 KB) and costs ~0.4 ms to plan (measured: 10^5 S1 runs in 44 s, 504 MB resident; and
+#: 10^5 scenario files in the store); split a bigger study into several sweeps
+MAX_RUNS = 100_000
+#: most ``[[param]]`` of one sweep (each is a column of every row and a dimension of the design)
+MAX_PARAMS = 100
 DISTRIBUTIONS = {  # name: required keys
     "uniform": ("low", "high"),
     "normal": ("mean", "std"),
@@ -210,6 +221,9 @@ def _param(raw: Any, i: int, path: Path) -> Param:
         vals = raw["values"]
         if not isinstance(vals, list) or not vals:
             raise SweepError(f"{path}: {w}.values: expected a non-empty list of numbers")
+        if len(vals) > MAX_RUNS:
+            raise SweepError(f"{path}: {w}.values: {len(vals)} values; a sweep has at most "
+                             f"{MAX_RUNS} runs")
         return Param(name, p, also, tuple(_num(v, f"{w}.values", path) for v in vals),
                      description=desc)
     if kinds[0] == "range":
@@ -219,6 +233,9 @@ def _param(raw: Any, i: int, path: Path) -> Param:
         lo, hi = (_num(v, f"{w}.range", path) for v in r)
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise SweepError(f"{path}: {w}.count: a range needs an integer count >= 1, got {n!r}")
+        if n > MAX_RUNS:  # before linspace allocates it
+            raise SweepError(f"{path}: {w}.count: {n} values; a sweep has at most {MAX_RUNS} "
+                             "runs")
         vals = np.linspace(lo, hi, n) if n > 1 else np.array([lo])
         return Param(name, p, also, tuple(float(v) for v in vals), description=desc)
     dist = raw["distribution"]
@@ -288,12 +305,8 @@ def load_sweep(path: str | Path, fmu_hashes: Mapping[str, str] | None = None) ->
     path = Path(path)
     if not path.is_file() and not path.suffix and (SWEEP_DIR / f"{path}.toml").is_file():
         path = SWEEP_DIR / f"{path}.toml"
-    try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise SweepError(f"{path}: sweep file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise SweepError(f"{path}: not valid TOML: {e}") from None
+    # a folder, a FIFO, a binary or Latin-1 file, a syntax error: one line naming the file
+    raw = read_toml(path, "sweep file", SweepError)
     unknown = sorted(set(raw) - {"sweep", "param", "set", "derive"})
     if unknown:
         raise SweepError(f"{path}: {unknown[0]}: unknown table; allowed: sweep, param, set, derive")
@@ -355,6 +368,9 @@ def load_sweep(path: str | Path, fmu_hashes: Mapping[str, str] | None = None) ->
     params_raw = raw.get("param", [])
     if not isinstance(params_raw, list):
         raise SweepError(f"{path}: param: expected an array of tables [[param]]")
+    if len(params_raw) > MAX_PARAMS:
+        raise SweepError(f"{path}: param: {len(params_raw)} [[param]] tables; a sweep varies "
+                         f"at most {MAX_PARAMS}")
     params = tuple(_param(p, i, path) for i, p in enumerate(params_raw))
     names = [p.name for p in params]
     dup = sorted({n for n in names if names.count(n) > 1})
@@ -378,6 +394,8 @@ def load_sweep(path: str | Path, fmu_hashes: Mapping[str, str] | None = None) ->
     if design == "saltelli" and any(p.is_grid for p in params):
         raise SweepError(f"{path}: sweep.design: 'saltelli' needs every param to be a "
                          "distribution (Sobol' indices)")
+    _check_plant_paths(path, params, fixed, derive)
+    check_run_count(path, params, samples, design, len(scen))
     spec = SweepSpec(path, str(sw.get("name", path.stem)), str(sw.get("description", "")),
                      tuple(_resolve_scenario(s, path, i) for i, s in enumerate(scen)),
                      design, samples, seed, threshold, timeout, params, fixed, derive,
@@ -386,6 +404,60 @@ def load_sweep(path: str | Path, fmu_hashes: Mapping[str, str] | None = None) ->
     spec.unit_points = _unit_points(spec, len(sampled)) if sampled else None
     spec.runs = _plan(spec, fmu_hashes or {})
     return spec
+
+
+def _check_plant_paths(path: Path, params: tuple[Param, ...], fixed: Mapping[str, Any],
+                       derive: Mapping[str, str]) -> None:
+    """A ``plant.<FMU>...`` path must name a plant FMU the runner has (a typo would fail every
+    run instead of the sweep file)."""
+    from harness.scenario.runner import PLANT_UNITS
+
+    where = [(f"param[{i + 1}].path" if q == p.path else f"param[{i + 1}].also", q)
+             for i, p in enumerate(params) for q in (p.path, *p.also) if q]
+    where += [(f"set.{q}", q) for q in fixed] + [(f"derive.{q}", q) for q in derive]
+    for key, q in where:
+        try:
+            parts = split_path(q)
+        except PathError as e:
+            raise SweepError(f"{path}: {key}: {e}") from None
+        if parts[0] == "plant" and len(parts) > 1 and parts[1] not in PLANT_UNITS:
+            import difflib
+
+            close = difflib.get_close_matches(str(parts[1]), list(PLANT_UNITS), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise SweepError(f"{path}: {key}: {q!r}: unknown FMU {parts[1]!r}{hint}; plant "
+                             f"overrides exist for {', '.join(PLANT_UNITS)}")
+
+
+def _count(n: int) -> str:
+    """A count for a message: exact while short, else in powers of ten (never overflows)."""
+    return str(n) if n < 10**7 else f"{float(n):.3g}" if n < 10**300 else "more than 1e300"
+
+
+def check_run_count(path: Path, params: tuple[Param, ...], samples: int, design: str,
+                    n_scenarios: int) -> int:
+    """The number of runs the file asks for, computed from its keys before anything is drawn
+    (grid = product of the list / range lengths; drawn points = ``samples``, Saltelli
+    ``samples * (D + 2)``; times the scenarios); more than :data:`MAX_RUNS` is a
+    :class:`SweepError` naming the key that makes the sweep that big."""
+    factors: list[tuple[str, int]] = [(f"param[{i + 1}] ({p.name})", len(p.values or ()))
+                                      for i, p in enumerate(params) if p.is_grid]
+    dims = sum(not p.is_grid for p in params)
+    if dims:
+        points = samples * (dims + 2) if design == "saltelli" else samples
+        factors.append(("sweep.samples", points))
+    factors.append(("sweep.scenarios", n_scenarios))
+    total = math.prod(n for _, n in factors)  # Python ints: no overflow
+    if total > MAX_RUNS:
+        key = max(factors, key=lambda f: f[1])[0]
+        grid = math.prod(n for k, n in factors if k.startswith("param"))
+        drawn = (f"{_count(samples)} x ({dims} + 2) Saltelli points"
+                 if design == "saltelli" and dims
+                 else f"{_count(samples)} drawn points" if dims else "no drawn points")
+        raise SweepError(f"{path}: {key}: the sweep would have {_count(total)} runs (grid "
+                         f"{_count(grid)} x {drawn} x {n_scenarios} scenario(s)); the limit is "
+                         f"{MAX_RUNS} runs: make it smaller or split it into several sweeps")
+    return total
 
 
 def _points(spec: SweepSpec) -> list[dict[str, float]]:
@@ -447,14 +519,13 @@ def _plan(spec: SweepSpec, fmu_hashes: Mapping[str, str]) -> list[Run]:
 def check_fmu_parameters(spec: SweepSpec, fmu_paths: Mapping[str, Path]) -> None:
     """Every run's plant and controller parameters against the FMUs' modelDescriptions (name,
     and the value against the variable's min/max), before anything runs."""
-    from fmpy import read_model_description
-
+    from harness.fmi.fmu_unit import check_archive
     from harness.fmi.portmap import load_portmap
     from harness.scenario.bundled import default_portmap
 
     params: dict[str, dict[str, Any]] = {}
     for model, fmu in fmu_paths.items():
-        md = read_model_description(str(fmu))
+        md = check_archive(fmu).model_description  # a broken archive: one clear line
         pm = default_portmap(md.modelName)
         aliases = load_portmap(pm).parameters if pm is not None else {}
         by_name = {v.name: v for v in md.modelVariables if v.causality == "parameter"}
@@ -465,13 +536,18 @@ def check_fmu_parameters(spec: SweepSpec, fmu_paths: Mapping[str, Path]) -> None
         tables.append(("controller.parameters", "SharedController", ctl))
         for where, model, table in tables:
             known = params.get(model)
+            shown = ", ".join(f"{n} = {v:.6g}" for n, v in run.values.items())
+            at_run = f"{spec.path}: sample {run.index} (scenario {run.scenario}) [{shown}]"
+            if known is None and where.startswith("plant."):  # else every run would fail
+                from harness.scenario.runner import PLANT_UNITS
+
+                raise SweepError(f"{at_run}: {where}: unknown FMU {model!r}; plant overrides "
+                                 f"exist for {', '.join(PLANT_UNITS)}")
             if known is None or not isinstance(table, dict):
-                continue  # the loader / runner name an unknown FMU
+                continue  # the loader names a malformed table
             for name, value in table.items():
                 var = known.get(name)
-                shown = ", ".join(f"{n} = {v:.6g}" for n, v in run.values.items())
-                at = (f"{spec.path}: sample {run.index} (scenario {run.scenario}) [{shown}]: "
-                      f"{where}.{name}")
+                at = f"{at_run}: {where}.{name}"
                 if var is None:
                     raise SweepError(f"{at}: unknown parameter of {model}.fmu; it has "
                                      f"{', '.join(sorted(known))}")

@@ -29,6 +29,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from harness.errors import UserError
+from harness.inputs import read_json
 from harness.outputs import OutputLock, atomic_path, atomic_write_text, prepare_out_dir
 from reports.sweep_results import read_runs
 
@@ -78,13 +79,26 @@ class Store:
         self.series_dir = self.root / "series"
         self.scenario_dir = self.root / "scenarios"
 
-    def check(self, manifest: Mapping[str, Any]) -> None:
-        """Refuse a folder holding another sweep or another version of this one (no writes)."""
+    def check(self, manifest: Mapping[str, Any] | None = None) -> None:
+        """Refuse a folder that is a file (or below one), whose ``sweep.json`` cannot be read
+        or is not a sweep's manifest, or (``manifest`` given) that holds another sweep or
+        another version of this one. Writes nothing."""
         old = self.root / "sweep.json"
-        if self.root.exists() and not self.root.is_dir():
-            raise StoreError("exists and is not a folder", where=str(self.root))
-        if old.is_file():
-            prev = json.loads(old.read_text(encoding="utf-8"))
+        for p in (self.root, *self.root.parents):
+            if p.exists():
+                if not p.is_dir():
+                    raise StoreError("exists and is not a folder" if p == self.root else
+                                     f"{p} is a file, not a folder", where=f"--out {self.root}")
+                break
+        if old.exists() or old.is_symlink():
+            # a folder, binary, truncated or non-object sweep.json: one line naming it
+            prev = read_json(old, "sweep manifest", StoreError)
+            if not isinstance(prev.get("name"), str):
+                raise StoreError("not the manifest of a sweep (no \"name\"); this folder was "
+                                 "not written by 'scmil sweep' or its manifest is damaged: use "
+                                 "another --out folder", where=str(old))
+            if manifest is None:
+                return
             if prev.get("name") != manifest.get("name"):
                 raise StoreError(f"holds the sweep {prev.get('name')!r}, not "
                                  f"{manifest.get('name')!r}: use another --out folder",
