@@ -338,9 +338,28 @@ def _parse_requirement(entry: Any, index: int, path: Path) -> Requirement:
     return req
 
 
+_cache: dict[tuple[str, int, int], dict[str, Requirement]] = {}
+
+
 def load_catalogue(path: str | Path | None = None) -> dict[str, Requirement]:
-    """Read and validate a catalogue; returns requirements by ID, in file order."""
+    """Read and validate a catalogue; returns requirements by ID, in file order. A file read
+    before and unchanged since (same path, size and mtime) is not parsed again: checking its
+    STL forms costs rtamt a parse each, and a run, a sweep worker or a report loads it often."""
     path = Path(path) if path is not None else DEFAULT_CATALOGUE
+    try:
+        st = path.stat()
+        key: tuple[str, int, int] | None = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+    except OSError:
+        key = None  # read_toml names the problem
+    if key is not None and key in _cache:
+        return dict(_cache[key])
+    catalogue = _load_catalogue(path)
+    if key is not None:
+        _cache[key] = catalogue
+    return dict(catalogue)
+
+
+def _load_catalogue(path: Path) -> dict[str, Requirement]:
     data = read_toml(path, "requirements catalogue", CatalogueError)
     unknown = sorted(set(data) - {"requirement"})
     if unknown:

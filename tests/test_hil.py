@@ -13,6 +13,7 @@ measure the neighbours. Tight figures: ``scmil bench hil``.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 import signal
@@ -345,6 +346,63 @@ def test_interrupted_loop_sends_a_final_zero_torque_frame(server, cfg_dir, built
     assert max(abs(c["T_assist"]) for c in cmds) > 0.5
     last = cmds[-1]
     assert last["T_assist"] == 0.0 and int(last["Mode"]) == Mode.OFF
+
+
+# -- every wait interruptible (issue 19) ------------------------------------------------------
+def test_a_signal_while_waiting_for_the_wheel_ends_the_wait_at_once(server, cfg_dir, built_fmus,
+                                                                    tmp_path) -> None:
+    """Before: the wait ran its full wait_wheel (30 s in the issue) whatever came. Now it ends
+    within 0.5 s (one 50 ms poll) and the run stops at its first step, results kept."""
+    from harness.hil.loop import HilSession
+
+    sc = short_scenario(cfg_dir, 2.0)
+    cfg = load_hil_config(bus_toml(server, cfg_dir, "long_wait.toml", wait_wheel=60.0))
+    pending: list[int] = []
+    session = HilSession(cfg.bridge.bus, tmp_path / sc.stem, wait_wheel=60.0,
+                         stop=lambda: pending[0] if pending else None)
+    marks: dict[str, float] = {}
+    connect = session._connect
+
+    def timed(db) -> None:
+        connect(db)
+        marks["wait over"] = time.monotonic()
+
+    session._connect = timed
+
+    def signal_later() -> None:
+        time.sleep(1.0)
+        marks["signal"] = time.monotonic()
+        pending.append(signal.SIGINT)
+
+    threading.Thread(target=signal_later, daemon=True).start()
+    res = run_scenario(sc, tmp_path, progress=False, figure=False, hil=session)
+    assert marks["wait over"] - marks["signal"] < 0.5, marks
+    assert res.interrupted == signal.SIGINT and "t = 0 s" in res.error
+    assert session.stopped_while == "waiting for the wheel"
+    run = json.loads((res.out_dir / "run.json").read_text())
+    assert run["completed"] is False and run["hil"]["stopped_while"] == "waiting for the wheel"
+
+
+def test_a_signal_stops_the_paced_loop_at_its_next_step(server, cfg_dir, built_fmus,
+                                                       tmp_path) -> None:
+    """The master's own check comes every 1000 base steps (1 s of a paced run); the bridge
+    asks at each of its 10 ms steps."""
+    from harness.cosim.interrupt import STOP
+
+    sc = short_scenario(cfg_dir, 4.0)
+    toml = bus_toml(server, cfg_dir)
+
+    def signal_at(session, wheel) -> None:
+        wait_loop_time(session, 1.37)
+        STOP.signum = signal.SIGTERM  # what the CLI's handler notes during a run
+
+    try:
+        res, _, _ = hil_run(sc, toml, tmp_path, [], during=signal_at)
+    finally:
+        STOP.signum = None
+    assert res.interrupted == signal.SIGTERM
+    t_last = float(res.series["time"][-1])
+    assert 1.37 <= t_last <= 1.37 + 0.05, t_last  # not the master's next check at 2 s
 
 
 # -- SocketCAN vcan where the kernel has it -------------------------------------------------

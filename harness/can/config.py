@@ -3,16 +3,30 @@
 The bus is always python-can's own ``can.Bus(interface=..., channel=..., **options)``; which
 hardware is used is only a matter of configuration (``config.toml`` documents the common ones).
 Errors name the file and the key.
+
+Opening a network bus (python-can-remote's ``remote`` interface) is bounded and interruptible:
+the peer must answer an HTTP request within the connect timeout (``[hil] connect_timeout``,
+default :data:`CONNECT_TIMEOUT`) or it is refused as "not a bus server" (a port that accepts and
+says nothing, or says something that is not HTTP); the library's own handshake then runs in a
+helper thread that the caller polls every :data:`POLL` s for Ctrl-C / SIGTERM.
 """
 
 from __future__ import annotations
 
+import errno
 import math
+import os
+import re
+import select
 import socket
-from collections.abc import Mapping, Sequence
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from http.client import HTTPException
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlparse
 
 import can
 
@@ -20,10 +34,19 @@ from harness.errors import UserError
 from harness.inputs import read_toml
 
 DEFAULT_CONFIG = Path(__file__).with_name("config.toml")
+#: s: how long a bus server has to answer (``[hil] connect_timeout``) and its allowed range
+CONNECT_TIMEOUT = 5.0
+CONNECT_TIMEOUT_RANGE = (0.1, 600.0)
+#: s: a wait on the network checks for a pending Ctrl-C / SIGTERM this often
+POLL = 0.05
 
 
 class CanConfigError(UserError):
     """A CAN configuration that cannot be used; the message says what and where."""
+
+
+class BusWaitInterrupted(Exception):  # noqa: N818 - a stop request, not an error
+    """A wait for the bus (or on it) ended because the caller's ``stop()`` said so."""
 
 
 @dataclass(frozen=True)
@@ -80,26 +103,173 @@ class BusConfig:
     bitrate: int | None = None
     options: Mapping[str, Any] = field(default_factory=dict)
 
-    def open(self, can_filters: Sequence[Mapping[str, Any]] | None = None) -> can.BusABC:
-        """``can.Bus(interface, channel, [bitrate], can_filters, **options)``."""
+    def open(self, can_filters: Sequence[Mapping[str, Any]] | None = None, *,
+             timeout: float = CONNECT_TIMEOUT, stop: Callable[[], bool] | None = None
+             ) -> can.BusABC:
+        """``can.Bus(interface, channel, [bitrate], can_filters, **options)``.
+
+        A ``remote`` bus must answer within ``timeout`` s (else :class:`CanConfigError`);
+        ``stop()`` true while waiting raises :class:`BusWaitInterrupted`.
+        """
         kwargs = dict(self.options)
         if self.bitrate is not None:
             kwargs["bitrate"] = self.bitrate
         if can_filters is not None:
             kwargs["can_filters"] = list(can_filters)
-        try:
-            bus = can.Bus(interface=self.interface, channel=self.channel, **kwargs)
-        except Exception as e:  # python-can raises CanError, ImportError, OSError, ValueError
-            raise CanConfigError(
-                f"cannot open CAN bus interface={self.interface!r} channel={self.channel!r}: "
-                f"{type(e).__name__}: {e}"
-            ) from e
+        if self.interface == "remote" and isinstance(self.channel, str):
+            bus = self._open_remote(kwargs, timeout, stop)
+        else:
+            bus = self._construct(kwargs)
         sock = getattr(bus, "socket", None)
         if self.interface == "remote" and isinstance(sock, socket.socket):
             # python-can-remote's client leaves Nagle on: two small frames sent back to back
             # would wait for the first one's (delayed) ACK, milliseconds on loopback
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         return bus
+
+    def _construct(self, kwargs: dict[str, Any]) -> can.BusABC:
+        try:
+            return can.Bus(interface=self.interface, channel=self.channel, **kwargs)
+        except Exception as e:  # python-can raises CanError, ImportError, OSError, ValueError
+            raise CanConfigError(
+                f"cannot open CAN bus interface={self.interface!r} channel={self.channel!r}: "
+                f"{type(e).__name__}: {e}"
+            ) from e
+
+    def _open_remote(self, kwargs: dict[str, Any], timeout: float,
+                     stop: Callable[[], bool] | None) -> can.BusABC:
+        """python-can-remote: probe the peer (bounded), then the library's handshake in a
+        helper thread (its waits have no timeout of ours), polled for ``stop``."""
+        end = time.monotonic() + timeout
+        url = self.channel if "://" in self.channel else "ws://" + self.channel
+        if urlparse(url).scheme == "ws":  # wss: the TLS handshake is the library's
+            probe_http(url, end, stop, timeout)
+        box: dict[str, Any] = {}
+        lock = threading.Lock()
+
+        def connect() -> None:
+            try:
+                bus = can.Bus(interface=self.interface, channel=self.channel, **kwargs)
+            except BaseException as e:  # noqa: BLE001 - handed to the caller's thread
+                box["error"] = e
+                return
+            with lock:
+                box["bus"] = bus
+                if not box.get("abandoned"):
+                    return
+            bus.shutdown()  # the caller gave up meanwhile: do not leave a client behind
+
+        th = threading.Thread(target=connect, name="scmil-can-connect", daemon=True)
+        th.start()
+        try:
+            while th.is_alive():
+                if stop is not None and stop():
+                    raise BusWaitInterrupted(f"stopped while connecting to {url}")
+                left = end - time.monotonic()
+                if left <= 0:
+                    raise CanConfigError(_not_a_server(
+                        url, "did not complete python-can-remote's handshake", timeout))
+                th.join(min(POLL, left))
+        except BaseException:  # stopped, timed out or a signal raised here
+            with lock:
+                box["abandoned"] = True
+                late = box.pop("bus", None)
+            if late is not None:
+                late.shutdown()
+            raise
+        if "error" in box:
+            e = box["error"]
+            if isinstance(e, AssertionError | HTTPException | ValueError) or type(
+                    e).__name__ == "WebsocketClosed":  # an HTTP peer, but not python-can-remote
+                raise CanConfigError(_not_a_server(
+                    url, f"refused python-can-remote's handshake ({type(e).__name__}: "
+                    f"{e or 'unexpected answer'})")) from None
+            if isinstance(e, Exception):  # refused, or a bus server that refuses the bus
+                raise CanConfigError(
+                    f"cannot open CAN bus interface={self.interface!r} "
+                    f"channel={self.channel!r}: {type(e).__name__}: {e}") from e
+            raise e
+        return box["bus"]
+
+
+def _not_a_server(url: str, what: str, timeout: float | None = None) -> str:
+    wait = f" within {timeout:g} s ([hil] connect_timeout)" if timeout is not None else ""
+    return (f"cannot open CAN bus interface='remote' channel={url!r}: the peer {what}{wait}; "
+            "not a python-can-remote bus server? (start one with `python -m can_remote -i "
+            "virtual -c scmil -H 127.0.0.1 -p PORT`)")
+
+
+def _os_error(url: str, err: int) -> CanConfigError:
+    exc = OSError(err, os.strerror(err))
+    name = {errno.ECONNREFUSED: "ConnectionRefusedError"}.get(err, "OSError")
+    return CanConfigError(f"cannot open CAN bus interface='remote' channel={url!r}: "
+                          f"{name}: {exc}")
+
+
+def probe_http(url: str, end: float, stop: Callable[[], bool] | None = None,
+               timeout: float | None = None) -> None:
+    """Refuse a peer at ``url`` (``ws://host:port/...``) that does not answer an HTTP
+    request with an HTTP status line by the monotonic time ``end`` (python-can-remote's
+    server answers ``HEAD`` at once); every wait polled for ``stop``."""
+    o = urlparse(url)
+    try:
+        host, port = o.hostname or "localhost", o.port or 80
+    except ValueError as e:  # a port that is not a number, or out of range
+        raise CanConfigError(f"cannot open CAN bus interface='remote' channel={url!r}: {e}"
+                             ) from None
+
+    def wait(sock: socket.socket, write: bool) -> bool:
+        while True:
+            if stop is not None and stop():
+                raise BusWaitInterrupted(f"stopped while connecting to {url}")
+            left = end - time.monotonic()
+            if left <= 0:
+                return False
+            r, w, _ = select.select([] if write else [sock], [sock] if write else [], [],
+                                    min(POLL, left))
+            if r or w:
+                return True
+
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except OSError as e:
+        raise CanConfigError(f"cannot open CAN bus interface='remote' channel={url!r}: "
+                             f"{type(e).__name__}: {e}") from None
+    family, kind, proto, _, addr = infos[0]
+    with socket.socket(family, kind, proto) as sock:
+        sock.setblocking(False)
+        err = sock.connect_ex(addr)
+        if err not in (0, errno.EINPROGRESS, errno.EWOULDBLOCK):
+            raise _os_error(url, err)
+        if err and not wait(sock, write=True):
+            raise CanConfigError(_not_a_server(url, "did not accept the connection", timeout))
+        err = sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
+        if err:
+            raise _os_error(url, err)
+        try:
+            sock.sendall(f"HEAD / HTTP/1.1\r\nHost: {host}:{port}\r\nConnection: close"
+                         "\r\n\r\n".encode("ascii"))
+        except OSError as e:
+            raise CanConfigError(_not_a_server(url, f"refused the request ({e})")) from None
+        got = b""
+        while b"\n" not in got and len(got) < 256:
+            if not wait(sock, write=False):
+                raise CanConfigError(_not_a_server(
+                    url, "accepted the connection but did not answer" if not got else
+                    f"sent {got[:40]!r} and then nothing", timeout))
+            try:
+                chunk = sock.recv(256)
+            except OSError as e:  # reset by the peer
+                raise CanConfigError(_not_a_server(url, f"dropped the connection ({e})")
+                                     ) from None
+            if not chunk:
+                break
+            got += chunk
+    if not re.match(rb"HTTP/1\.[01] [1-5][0-9][0-9]", got):
+        first = got.splitlines()[0][:40] if got else b""
+        raise CanConfigError(_not_a_server(
+            url, "closed the connection without an answer" if not got
+            else f"answered {first!r}, not HTTP"))
 
 
 @dataclass(frozen=True)
@@ -116,7 +286,8 @@ _KEYS = {
     "bus": {"interface", "channel", "bitrate"},  # plus free interface options
     "bridge": {"dbc", "realtime", "step", "steering_ratio"},
     "supervision": {f for f in Supervision.__dataclass_fields__},
-    "hil": {"miss_after", "wait_wheel", "max_round_trip", "rt_priority"},  # hil.loop
+    "hil": {"miss_after", "wait_wheel", "max_round_trip", "rt_priority",
+            "connect_timeout"},  # hil.loop
 }
 
 

@@ -16,7 +16,9 @@ On top of the bridge (supervision, fault ramp) it
   frame carrying a new echo - sending of that command; a round trip above ``max_round_trip``
   is a *late* fault (FaultKind 6): the wheel answers, but on old commands (a delayed link the
   alive counter and the timeout cannot see while frames keep coming every cycle);
-* writes every frame sent and received to a :class:`~harness.can.trace.TraceWriter`.
+* writes every frame sent and received to a :class:`~harness.can.trace.TraceWriter`;
+* stops the run at the next step once ``stop()`` names a signal (Ctrl-C / SIGTERM noted by the
+  CLI): :class:`~harness.cosim.interrupt.RunInterrupted`, within one loop period of it.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ from harness.can.codec import (
     FrameError,
 )
 from harness.can.trace import TraceWriter
+from harness.cosim.interrupt import RunInterrupted
 from harness.cosim.unit import Port, PythonUnit
 
 log = logging.getLogger(__name__)
@@ -61,7 +64,8 @@ class HilBridge(CanWheelUnit):
     ``send_stamps``, the recorded sending times of the commands, so a *late* fault of the
     recorded run recurs); ``tx_log``: a list that collects the command frames sent.
     ``miss_after``: a step whose lateness exceeds it is a missed deadline; ``max_round_trip``:
-    a longer round trip is a *late* fault (None: not checked).
+    a longer round trip is a *late* fault (None: not checked). ``stop``: asked at every step,
+    a signal number stops the run there (:class:`RunInterrupted`).
     """
 
     def __init__(self, bus: can.BusABC, *, paced: bool = True, miss_after: float = 0.001,
@@ -71,7 +75,8 @@ class HilBridge(CanWheelUnit):
                  tx_log: list[can.Message] | None = None,
                  send_stamps: Iterator[float] | None = None,
                  feedback_frames: Sequence[str] = FEEDBACK_FRAMES,
-                 clock: Callable[[], float] = _time.perf_counter, **kw) -> None:
+                 clock: Callable[[], float] = _time.perf_counter,
+                 stop: Callable[[], int | None] | None = None, **kw) -> None:
         super().__init__(bus, realtime=False, trace=trace, **kw)
         self.fb_specs = [self.db[n] for n in feedback_frames]
         fb_ports = [Port(s.name, s.unit or "", 0.0, s.comment or "")
@@ -87,6 +92,7 @@ class HilBridge(CanWheelUnit):
         self.source = source
         self.tx_log = tx_log  # command frames sent, in order (replay compares them)
         self.send_stamps = send_stamps
+        self._stop = stop
         self._mono = clock
         self._epoch = _time.time() - clock()  # trace stamps: epoch seconds on this clock
         self._pending: deque[can.Message] = deque()
@@ -134,6 +140,8 @@ class HilBridge(CanWheelUnit):
 
     def _collect(self, t: float) -> None:
         """Wait for the deadline of ``t`` (when paced), taking in every frame that arrives."""
+        if self._stop is not None and (signum := self._stop()) is not None:
+            raise RunInterrupted(signum, t)  # the master's progress hook comes only every 1 s
         if self.source is not None:
             for msg in next(self.source, ()):
                 self._arrived(msg)

@@ -10,6 +10,11 @@ deadlines (p50/p99/max, misses at 1 / 2 / 5 ms), the frame round trip loop -> wh
 FaultRamp command -> assist = 0, from the CAN trace). Goals (issue): lateness p99 <= 2 ms,
 misses <= 0.1 %, round trip p99 <= 5 ms. The machine's load average is printed with them: on a
 shared machine the tail figures measure the neighbours too.
+
+Options checked before anything starts: ``--duration`` 2 ... 3600 s, ``--kill-at`` 0 < S <=
+duration (= duration: no kill), ``--rt-priority`` 0 ... 99, ``--bus`` read, ``--json`` a file
+that can be written, ``--keep`` a folder. Ctrl-C / SIGTERM stop it at once (exit 130 / 143)
+and stop the bus server and the wheel it started.
 """
 
 from __future__ import annotations
@@ -26,6 +31,8 @@ from pathlib import Path
 import numpy as np
 
 GOALS = {"lateness_p99_ms": 2.0, "miss_rate": 0.001, "rtt_p99_ms": 5.0}
+#: s: range of --duration
+DURATION_RANGE = (2.0, 3600.0)
 
 
 def _scenario(folder: Path, duration: float):
@@ -50,11 +57,13 @@ def bench(duration: float, kill_at: float, bus_toml: Path | None, work: Path,
     from reports.can_trace import fault_ramps, load_frames
 
     server = None
-    if bus_toml is None:
-        server = BusServer(log_path=work / "bus_server.log", rt_priority=rt_priority).start()
-        bus_toml = write_bus_config(work / "bus.toml", server.bus_config, wait_wheel=30.0,
-                                    rt_priority=rt_priority)
+    if bus_toml is None:  # stopped by the finally below even if a signal comes while it starts
+        server = BusServer(log_path=work / "bus_server.log", rt_priority=rt_priority)
     try:
+        if server is not None:
+            server.start()
+            bus_toml = write_bus_config(work / "bus.toml", server.bus_config, wait_wheel=30.0,
+                                        rt_priority=rt_priority)
         sc = _scenario(work, duration)
         cfg = load_hil_config(bus_toml)
         session = cfg.session(work / "out" / sc.stem)
@@ -142,11 +151,45 @@ def _print(r: dict) -> None:
               f"{f['ramp_rate'] or float('nan'):.2f} N·m/s)")
 
 
+def _check_options(args: argparse.Namespace) -> None:
+    """Every option before the bench starts anything (UserError naming the option)."""
+    from harness.errors import UserError
+    from harness.hil.loop import load_hil_config
+    from harness.inputs import number
+    from harness.outputs import OutputError, prepare_out_dir
+
+    lo, hi = DURATION_RANGE
+    args.duration = number(args.duration, "--duration", lo=lo, hi=hi, unit="s")
+    if args.kill_at is not None:
+        args.kill_at = number(args.kill_at, "--kill-at", lo=0.0, lo_open=True,
+                              hi=args.duration, unit="s")
+    if not 0 <= args.rt_priority <= 99:
+        raise UserError(f"out of range: {args.rt_priority} must be a SCHED_FIFO priority 1 ... "
+                        "99 (0: normal priority)", where="--rt-priority")
+    if args.bus is not None:
+        load_hil_config(args.bus)
+    if args.json is not None:
+        where = f"--json {args.json}"
+        if args.json.is_dir():
+            raise OutputError("is a folder; give a file name", where=where)
+        parent = args.json.parent
+        if not parent.is_dir():
+            raise OutputError(f"{parent} is not an existing folder", where=where)
+        if not os.access(parent, os.W_OK) or (args.json.exists()
+                                              and not os.access(args.json, os.W_OK)):
+            raise OutputError("not writable", where=where)
+    if args.keep is not None:
+        prepare_out_dir(args.keep, "--keep")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="scmil bench hil", description=__doc__.split("\n")[0])
-    ap.add_argument("--duration", type=float, default=60.0, help="run length, s (default 60)")
+    ap.add_argument("--duration", type=float, default=60.0,
+                    help=f"run length, {DURATION_RANGE[0]:g} ... {DURATION_RANGE[1]:g} s "
+                         "(default 60)")
     ap.add_argument("--kill-at", type=float, default=None,
-                    help="kill the wheel at this loop time, s (default: duration - 5)")
+                    help="kill the wheel at this loop time, 0 < S <= duration, s (default: "
+                         "duration - 5; = duration: no kill)")
     ap.add_argument("--bus", type=Path, default=None, metavar="CONFIG",
                     help="use this bus (default: start python-can-remote on 127.0.0.1)")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
@@ -156,11 +199,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="run loop, wheel and bus server at SCHED_FIFO priority N (default 0: "
                          "normal priority)")
     args = ap.parse_args(argv)
-    if not args.duration >= 2:
-        ap.error("--duration must be >= 2 s")
-    kill_at = args.duration - 5.0 if args.kill_at is None else args.kill_at
+    _check_options(args)
+    from harness.outputs import atomic_write_text
+
+    kill_at = max(args.duration - 5.0, args.duration / 2) if args.kill_at is None else args.kill_at
     if args.keep is not None:
-        args.keep.mkdir(parents=True, exist_ok=True)
         r = bench(args.duration, kill_at, args.bus, args.keep, args.rt_priority)
     else:
         with tempfile.TemporaryDirectory(prefix="scmil-bench-hil-") as tmp:
@@ -168,6 +211,5 @@ def main(argv: list[str] | None = None) -> int:
     _print(r)
     if args.json is not None:
         # the goals it was judged against travel with the figures (the V&V report reads them)
-        args.json.write_text(json.dumps({**r, "goals": GOALS}, indent=2) + "\n",
-                             encoding="utf-8")
+        atomic_write_text(args.json, json.dumps({**r, "goals": GOALS}, indent=2) + "\n")
     return 0

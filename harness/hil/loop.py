@@ -8,6 +8,11 @@ loop goes to the bridge, which sends it (``SCMIL_VehicleState`` / ``SCMIL_Driver
 controller's command. :class:`HilSession` is what ``harness.scenario.runner`` is handed: it opens
 the bus, waits for the wheel, inserts the bridge, adds the deadline figures to the metrics (and
 the ``HIL-DEADLINE`` verdict), writes ``can.blf`` / ``can.asc`` and the ``hil`` block of run.json.
+
+Every wait is bounded and interruptible: opening the bus (``[hil] connect_timeout``: a peer that
+is not a bus server is refused within it) and waiting for the wheel (``[hil] wait_wheel``) poll
+for Ctrl-C / SIGTERM every 50 ms; a signal there, or during the paced loop, stops the run at its
+next step with the results so far (``run.json`` ``completed: false``), as any run.
 """
 
 from __future__ import annotations
@@ -16,9 +21,11 @@ import gc
 import json
 import logging
 import os
+import signal
+import sys
 import time
-import tomllib
-from collections.abc import Iterator, Sequence
+import uuid
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -27,10 +34,22 @@ import can
 
 from harness.can.bus_server import set_realtime
 from harness.can.codec import WHEEL_ANGLE, CanDatabase, FrameError
-from harness.can.config import BridgeConfig, BusConfig, CanConfigError, Supervision, load_config
-from harness.can.hil_bridge import HilBridge
+from harness.can.config import (
+    CONNECT_TIMEOUT,
+    CONNECT_TIMEOUT_RANGE,
+    POLL,
+    BridgeConfig,
+    BusConfig,
+    BusWaitInterrupted,
+    CanConfigError,
+    Supervision,
+    load_config,
+)
+from harness.can.hil_bridge import MAX_RTT, HilBridge
 from harness.can.trace import TraceWriter
+from harness.cosim.interrupt import STOP
 from harness.cosim.system import ConfigError, Connection, System
+from harness.inputs import number, read_toml
 
 log = logging.getLogger(__name__)
 
@@ -88,12 +107,32 @@ class HilError(CanConfigError):
     """A HiL run that cannot start (no wheel on the bus, ...)."""
 
 
-def wait_for_wheel(bus: can.BusABC, db: CanDatabase, timeout: float, where: str) -> None:
-    """Return once a valid ``SCMIL_WheelAngle`` frame arrived, else :class:`HilError`."""
+def pending_signal() -> int | None:
+    """The Ctrl-C / SIGTERM noted by the CLI's handlers (``harness.cosim.interrupt``)."""
+    return STOP.signum
+
+
+def wait_for_wheel(bus: can.BusABC, db: CanDatabase, timeout: float, where: str,
+                   stop: Callable[[], bool] | None = None) -> None:
+    """Return once a valid ``SCMIL_WheelAngle`` frame arrived, else :class:`HilError`;
+    ``stop()`` is asked every :data:`~harness.can.config.POLL` s (true:
+    :class:`~harness.can.config.BusWaitInterrupted`)."""
     fid = db[WHEEL_ANGLE].frame_id
-    end = time.monotonic() + timeout
+    t0 = time.monotonic()
+    end = t0 + timeout
+    said = False
     while (left := end - time.monotonic()) > 0:
-        msg = bus.recv(timeout=left)
+        if not said and time.monotonic() - t0 > 2 * POLL:  # a wheel answers within 10 ms
+            print(f"scmil: {where}: waiting up to {timeout:g} s for the wheel (`scmil wheel "
+                  "--bus CONFIG`; Ctrl-C stops)", file=sys.stderr, flush=True)
+            said = True
+        if stop is not None and stop():
+            raise BusWaitInterrupted("stopped while waiting for the wheel")
+        try:
+            msg = bus.recv(timeout=min(left, POLL))
+        except Exception as e:  # noqa: BLE001 - the server went away, bus off, ...
+            raise HilError(f"the bus failed while waiting for the wheel: {type(e).__name__}: "
+                           f"{e}", where=where) from None
         if msg is None or msg.arbitration_id != fid or msg.is_error_frame:
             continue
         try:
@@ -114,8 +153,15 @@ class HilSession:
                  max_round_trip: float | None = 0.015, rt_priority: int = 0,
                  source: Iterator[Sequence[can.Message]] | None = None,
                  link: str | None = None, tx_log: list[can.Message] | None = None,
-                 send_stamps: Iterator[float] | None = None) -> None:
+                 send_stamps: Iterator[float] | None = None,
+                 connect_timeout: float = CONNECT_TIMEOUT,
+                 stop: Callable[[], int | None] = pending_signal) -> None:
         self.bus_config = bus_config
+        self.connect_timeout = connect_timeout
+        #: the pending signal number (None: go on); asked by every wait and every loop step
+        self.stop = stop
+        #: what the session was waiting for when a signal came (None: not stopped there)
+        self.stopped_while: str | None = None
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self.supervision = supervision
         self.miss_after, self.wait_wheel = miss_after, wait_wheel
@@ -141,23 +187,22 @@ class HilSession:
         if self.rt_priority:  # for the run only (restored in close)
             self._sched = (os.sched_getscheduler(0), os.sched_getparam(0))
             self.rt_refused = set_realtime(self.rt_priority)
-        self.bus = self.bus_config.open()
         try:
-            if self.source is None:
-                wait_for_wheel(self.bus, db, self.wait_wheel, self.where)
+            self._connect(db)
             if self.out_dir is not None:
                 self.trace = TraceWriter(self.out_dir)
             kw = {} if self.supervision is None else {"supervision": self.supervision}
             self.bridge = HilBridge(self.bus, paced=self.paced, miss_after=self.miss_after,
                                     trace=self.trace, source=self.source, dbc=db,
                                     max_round_trip=self.max_round_trip, tx_log=self.tx_log,
-                                    send_stamps=self.send_stamps,
+                                    send_stamps=self.send_stamps, stop=self.stop,
                                     steering_ratio=ratio, **kw)
             built.system = hil_system(built.system, self.bridge)
         except BaseException:
             self.close()
             raise
-        if self.paced:  # what exists now lives for the run: keep it out of the collector
+        if self.paced and self.stopped_while is None:  # what exists now lives for the run:
+            # keep it out of the collector
             gc.collect()
             gc.freeze()
         built.link = self.link or (
@@ -165,6 +210,27 @@ class HilSession:
             "(harness/can/scmil.dbc); loop paced to the wall clock, wheel in another node; "
             f"controller B_loha = 0, the wheel closes the LoHA damping "
             f"({getattr(built, 'wheel_damping', 0.0):g} N.m.s/rad in this scenario)")
+
+    def _connect(self, db: CanDatabase) -> None:
+        """Open the bus and wait for the wheel; a signal meanwhile leaves the session on a
+        private virtual bus, so that the run starts and stops at its first step (partial
+        results, ``completed: false``, as a signal anywhere else in a run)."""
+        def stopping() -> bool:
+            return self.stop() is not None
+
+        try:
+            self.bus = self.bus_config.open(timeout=self.connect_timeout, stop=stopping)
+            if self.source is None:
+                wait_for_wheel(self.bus, db, self.wait_wheel, self.where, stop=stopping)
+        except BusWaitInterrupted:
+            self.stopped_while = ("connecting to the bus" if self.bus is None
+                                  else "waiting for the wheel")
+            signum = self.stop()
+            name = signal.Signals(signum).name if signum else "signal"
+            print(f"scmil: {name} while {self.stopped_while}: the run stops at its first step "
+                  "(results so far kept)", file=sys.stderr, flush=True)
+            if self.bus is None:
+                self.bus = can.Bus(interface="virtual", channel=f"scmil-{uuid.uuid4().hex}")
 
     def close(self) -> None:
         if self._sched is not None:
@@ -201,6 +267,7 @@ class HilSession:
                                         "detail": e.detail} for e in br.events[:500]]},
             "trace": [p.name for p in self.trace.paths] if self.trace is not None else [],
             "trace_frames": self.trace.count if self.trace is not None else 0,
+            **({"stopped_while": self.stopped_while} if self.stopped_while else {}),
         }
 
     def metrics(self) -> dict[str, float]:
@@ -242,6 +309,16 @@ class HilSession:
 DEFAULT_HIL_CONFIG = Path(__file__).resolve().parents[1] / "can" / "hil.toml"
 
 
+#: ``[hil]`` numbers (s): default and range ``(lo, hi]`` (``lo`` excluded but for
+#: connect_timeout). max_round_trip: a round trip beyond MAX_RTT is not measured at all.
+HIL_NUMBERS = {
+    "miss_after": (0.001, 0.0, 1.0),
+    "wait_wheel": (10.0, 0.0, 3600.0),
+    "max_round_trip": (0.015, 0.0, MAX_RTT),
+    "connect_timeout": (CONNECT_TIMEOUT, *CONNECT_TIMEOUT_RANGE),
+}
+
+
 @dataclass(frozen=True)
 class HilConfig:
     """``--bus CONFIG``: the bus and supervision (``harness.can.config``) + ``[hil]``."""
@@ -251,27 +328,25 @@ class HilConfig:
     wait_wheel: float = 10.0
     max_round_trip: float = 0.015
     rt_priority: int = 0
+    connect_timeout: float = CONNECT_TIMEOUT
 
     def session(self, out_dir: str | Path | None) -> HilSession:
         return HilSession(self.bridge.bus, out_dir, supervision=self.bridge.supervision,
                           miss_after=self.miss_after, wait_wheel=self.wait_wheel,
-                          max_round_trip=self.max_round_trip, rt_priority=self.rt_priority)
+                          max_round_trip=self.max_round_trip, rt_priority=self.rt_priority,
+                          connect_timeout=self.connect_timeout)
 
 
 def load_hil_config(path: str | Path | None = None) -> HilConfig:
-    """Read a HiL CAN configuration (format: ``harness/can/hil.toml``)."""
+    """Read a HiL CAN configuration (format: ``harness/can/hil.toml``); every ``[hil]``
+    number finite and inside its range of :data:`HIL_NUMBERS`."""
     path = Path(path) if path is not None else DEFAULT_HIL_CONFIG
     cfg = load_config(path)
-    with path.open("rb") as f:
-        sec = tomllib.load(f).get("hil", {})
+    sec = read_toml(path, "CAN config", CanConfigError).get("hil", {})
     values = {}
-    for key, default in (("miss_after", 0.001), ("wait_wheel", 10.0),
-                         ("max_round_trip", 0.015)):
-        v = sec.get(key, default)
-        if isinstance(v, bool) or not isinstance(v, int | float) or not v > 0:
-            raise CanConfigError(f"[hil] {key} must be a positive number of seconds, got {v!r}",
-                                 where=str(path))
-        values[key] = float(v)
+    for key, (default, lo, hi) in HIL_NUMBERS.items():
+        values[key] = number(sec.get(key, default), f"{path}: [hil] {key}", CanConfigError,
+                             lo=lo, hi=hi, lo_open=key != "connect_timeout", unit="s")
     prio = sec.get("rt_priority", 0)
     if isinstance(prio, bool) or not isinstance(prio, int) or not 0 <= prio <= 99:
         raise CanConfigError(f"[hil] rt_priority must be an integer 0..99 (0: off), got "

@@ -41,17 +41,21 @@ class WheelProcess:
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             env={**os.environ, "PYTHONUNBUFFERED": "1"}, text=True)
         end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            r, _, _ = select.select([self.proc.stdout], [], [], 0.2)
-            if r:
-                line = self.proc.stdout.readline()
-                if not line and self.proc.poll() is not None:
+        try:
+            while time.monotonic() < end:
+                r, _, _ = select.select([self.proc.stdout], [], [], 0.05)
+                if r:
+                    line = self.proc.stdout.readline()
+                    if not line and self.proc.poll() is not None:
+                        break
+                    self.lines.append(line.rstrip("\n"))
+                    if "ready on" in line:
+                        return self
+                elif self.proc.poll() is not None:
                     break
-                self.lines.append(line.rstrip("\n"))
-                if "ready on" in line:
-                    return self
-            elif self.proc.poll() is not None:
-                break
+        except BaseException:  # Ctrl-C / SIGTERM while waiting: the child goes too
+            self.kill()
+            raise
         out = "\n".join(self.lines + [self.proc.stdout.read() if self.proc.stdout else ""])
         self.kill()
         raise UserError(f"the wheel process did not get ready in {timeout:g} s:\n{out}",

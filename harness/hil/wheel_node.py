@@ -15,6 +15,11 @@ the aligning torque drop to zero after 3 cycles without valid frames.
 
 A real wheel or steering ECU replaces this process by configuration alone: the loop only
 knows the bus (``--bus``) and the DBC.
+
+The LoHA damping the wheel closes is explicit at the 1 ms plant step: it must stay within
+``0 ... J / 1 ms`` (:func:`damping_limit`; 50 N.m.s/rad for the project's column, J = 0.05
+kg.m²), beyond which the column's own loop over-corrects each step; a negative damping feeds
+energy into a real wheel and is refused.
 """
 
 from __future__ import annotations
@@ -41,8 +46,9 @@ from harness.can.codec import (
     FrameError,
     Mode,
 )
-from harness.can.config import BusConfig
+from harness.can.config import CONNECT_TIMEOUT, BusConfig
 from harness.can.wheel_sim import WheelEndpoint
+from harness.errors import UserError
 from harness.hil.injection import KINDS, Fault
 
 log = logging.getLogger(__name__)
@@ -305,6 +311,37 @@ def steering_unit(scenario: Any | None) -> tuple[Any, float]:
     return unit, float(b) if b is not None else 0.0
 
 
+def column_inertia(steering: Any) -> float | None:
+    """The Steering unit's column inertia ``J`` (kg.m²) as the run sets it, if it has one."""
+    for v, value in getattr(steering, "parameters", ()) or ():
+        if getattr(v, "name", None) == "J":
+            return float(value)
+    md = getattr(steering, "model_description", None)
+    start = next((v.start for v in getattr(md, "modelVariables", ()) if v.name == "J"), None)
+    return None if start is None else float(start)
+
+
+def damping_limit(steering: Any) -> float:
+    """Largest LoHA damping (N.m.s/rad) the wheel closes stably at its 1 ms step: ``J / h``
+    (the damping torque held over a step removes at most the column's whole rate)."""
+    j = column_inertia(steering)
+    return 50.0 if j is None or not math.isfinite(j) or j <= 0 else j / PLANT_STEP
+
+
+def check_damping(damping: float, steering: Any, where: str) -> float:
+    """``damping`` (N.m.s/rad) finite and in ``0 ... damping_limit``, else :class:`UserError`."""
+    hi = damping_limit(steering)
+    if not math.isfinite(damping):
+        raise UserError(f"must be a finite number of N.m.s/rad, got {damping!r}", where=where)
+    if not 0.0 <= damping <= hi:
+        why = ("a negative damping feeds energy into the wheel" if damping < 0 else
+               f"the wheel closes it explicitly at {PLANT_STEP * 1e3:g} ms steps: at most "
+               f"J / step = {column_inertia(steering) or 0.0:g} kg.m2 / {PLANT_STEP:g} s")
+        raise UserError(f"out of range: {damping:g} N.m.s/rad must be 0 ... {hi:g} N.m.s/rad "
+                        f"({why})", where=where)
+    return float(damping)
+
+
 def scenario_driver(scenario: Any) -> Callable[[float, WheelNode], float]:
     """The scenario's driver model at the wheel, perceiving through ``SCMIL_DriverView``.
 
@@ -345,16 +382,18 @@ def profile_driver(path: str | Path) -> Callable[[float, WheelNode], float]:
 def serve(bus_config: BusConfig, steering: Any, driver: Callable[[float, WheelNode], float],
           faults: list[Fault], duration: float | None = None,
           on_ready: Callable[[], None] | None = None, rt_priority: int = 0,
-          damping: float = 0.0) -> WheelStats:
-    """Open the bus, run a :class:`WheelNode` until SIGINT / SIGTERM / ``duration``."""
+          damping: float = 0.0, connect_timeout: float = CONNECT_TIMEOUT) -> WheelStats:
+    """Open the bus (a bus server must answer within ``connect_timeout`` s), run a
+    :class:`WheelNode` until SIGINT / SIGTERM / ``duration``."""
     if rt_priority:
         refused = set_realtime(rt_priority)
-        if refused:
+        if refused:  # a valid priority the system does not grant: said, not silent
             log.warning("wheel: %s; running at normal priority", refused)
-    bus = bus_config.open()
-    node = WheelNode(bus, steering, driver=driver, faults=faults, damping=damping)
-    old = {s: signal.signal(s, node.stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    bus = bus_config.open(timeout=connect_timeout)
+    old: dict[int, Any] = {}
     try:
+        node = WheelNode(bus, steering, driver=driver, faults=faults, damping=damping)
+        old = {s: signal.signal(s, node.stop) for s in (signal.SIGINT, signal.SIGTERM)}
         return node.run(duration, on_ready)
     finally:
         for s, h in old.items():
