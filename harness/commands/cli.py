@@ -8,7 +8,8 @@ Errors: this is the one place that prints them. A :class:`harness.errors.UserErr
 command is printed as ``scmil: error: <where>: <what>`` (exit 2, no traceback; ``--debug``
 before the command shows the traceback too). Ctrl-C / SIGTERM (:mod:`harness.cosim.interrupt`)
 print ``scmil: interrupted by SIGINT`` and exit 130 / 143; a command that was simulating has
-written its partial results first. Anything else is a bug and keeps its traceback.
+written its partial results first. From the first line of :func:`main` on (start-up, imports)
+a signal is that one line too. Anything else is a bug and keeps its traceback.
 """
 
 from __future__ import annotations
@@ -54,7 +55,8 @@ def _usage() -> str:
         lines.append(f"  {' '.join(words):<18} {text}")
     lines.append("")
     lines.append("Run 'scmil COMMAND --help' for the options of one command.")
-    lines.append("--debug: show the traceback of a user error too.")
+    lines.append("--debug: show the traceback of a user error (and of an FMU worker process's "
+                 "Python error) too.")
     return "\n".join(lines)
 
 
@@ -87,12 +89,16 @@ def _run(module_name: str, argv: list[str], debug: bool) -> int:
     return EXIT_STATUS[signum]
 
 
-def main(argv: list[str] | None = None) -> int:
+def _main(argv: list[str] | None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = False
     while argv and argv[0] == "--debug":
         debug = True
         argv.pop(0)
+    if debug:  # worker processes of out-of-process FMUs print their tracebacks too
+        import os
+
+        os.environ["SCMIL_DEBUG"] = "1"
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(_usage())
         return 0
@@ -102,6 +108,42 @@ def main(argv: list[str] | None = None) -> int:
             return _run(COMMANDS[key][0], argv[n:], debug)
     print(f"scmil: error: {' '.join(argv[:2])!r}: unknown command\n\n{_usage()}", file=sys.stderr)
     return 2
+
+
+class _StartupSignal(BaseException):  # noqa: N818 - like KeyboardInterrupt, not an error
+    """Ctrl-C / SIGTERM before a command's own handlers (:mod:`harness.cosim.interrupt`)
+    are installed: during start-up and the imports (numpy, FMPy, ...), which take a second."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _startup_handler(signum: int, frame: object) -> None:
+    raise _StartupSignal(signum)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``scmil ARGS``: exit status 0 / 1 / 2 (user error) / 130 / 143 (SIGINT / SIGTERM)."""
+    import signal  # the first thing: from here on a signal is one line, never a traceback
+
+    old = {}
+    try:
+        for s in (signal.SIGINT, signal.SIGTERM):
+            old[s] = signal.signal(s, _startup_handler)
+    except ValueError:  # not the main thread: the caller's handlers stay
+        pass
+    try:
+        return _main(argv)
+    except (_StartupSignal, KeyboardInterrupt) as e:
+        for s in old:  # a second signal now must not interrupt the one line
+            signal.signal(s, signal.SIG_IGN)
+        signum = getattr(e, "signum", signal.SIGINT)
+        print(f"scmil: interrupted by {signal.Signals(signum).name}", file=sys.stderr)
+        return 128 + signum
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 if __name__ == "__main__":
