@@ -260,7 +260,7 @@ def test_check_fmu_verdicts(foreign_fmus: dict[str, Path], built_fmus: dict[str,
                "--html", str(tmp_path / "r.html"))
     assert p.returncode == 1, p.stdout + p.stderr
     assert "'heading' is declared in deg" in p.stdout
-    assert "scale = 0.017453292519943295" in p.stdout
+    assert "scale = -0.017453292519943295" in p.stdout  # SAE-described: -pi/180
     assert (tmp_path / "r.html").read_text().count("<tr") >= 4
     for car in ("SaeCar", "BareCar"):
         p = _scmil("check-fmu", str(foreign_fmus[car]), "--portmap", str(PORTMAPS[car]),
@@ -278,18 +278,20 @@ _R = "-0.017453292519943295"
     # SAE steer sign kept: positive canonical steer turns the car right
     (f'delta = {{ variable = "steer_angle", unit = "rad", fmu_unit = "deg", scale = {_R} }}',
      'delta = { variable = "steer_angle", unit = "rad", fmu_unit = "deg", '
-     'scale = 0.017453292519943295 }', "steering sign", "turns right", "scale = -1"),
+     'scale = 0.017453292519943295 }', "steering sign", "turns right",
+     "[inputs] delta: scale = -0.017453292519943295"),
     # heading flipped but left in degrees
     (f'psi = {{ variable = "heading", unit = "rad", fmu_unit = "deg", scale = {_R} }}',
      'psi = { variable = "heading", unit = "rad", fmu_unit = "deg", scale = -1.0 }',
-     "psi vs r", "psi looks like degrees", "scale = 0.017453292519943295"),
+     "psi vs r", "expected 1", "[outputs] psi: scale = -0.017453292519943295"),
     # y left in SAE axes (to the right)
     ('y = { variable = "pos_y", unit = "m", scale = -1.0 }',
-     'y = { variable = "pos_y", unit = "m" }', "y vs heading", "SAE J670", "scale = -1"),
+     'y = { variable = "pos_y", unit = "m" }', "y vs heading", "expected 1",
+     "[outputs] y: scale = -1.0"),
     # steer flipped but taken as radians
     (f'delta = {{ variable = "steer_angle", unit = "rad", fmu_unit = "deg", scale = {_R} }}',
      'delta = { variable = "steer_angle", unit = "rad", fmu_unit = "deg", scale = -1.0 }',
-     "yaw-rate gain", "delta looks like degrees", "scale = 0.017453292519943295"),
+     "yaw-rate gain", "band", "[inputs] delta: scale = -0.017453292519943295"),
 ])
 def test_check_fmu_names_the_port_map_fix(foreign_fmus: dict[str, Path], tmp_path: Path,
                                           old: str, new: str, topic: str, says: str,
@@ -387,3 +389,122 @@ def test_isolated_unit_shares_a_cpu_while_it_lives_and_restores_after(
     finally:
         u.terminate()
     assert os.sched_getaffinity(0) == before
+
+
+# -- one rule for contradictions; honest summaries; refusals that name the FMU and the map ------
+_SHORT = ("[scenario]\nduration = {d}\n[road]\n[[road.segment]]\nlength = 500.0\n[ego]\n"
+          "speed = 20.0\n")
+
+
+def _short(tmp: Path, extra: str, duration: float = 0.1, name: str = "short") -> Path:
+    f = tmp / f"{name}.toml"
+    f.write_text(_SHORT.format(d=duration) + extra)
+    return f
+
+
+@pytest.mark.parametrize(("car", "override", "binding", "source"), [
+    # the issue's case: [initial] x = { variable = "x_init" } and an override of x_init
+    ("SaeCar", "x_init = 5.0", "[initial] x = { variable = 'x_init' }", "ego.s0"),
+    ("SaeCar", "y_init = 1.0", "[initial] y = { variable = 'y_init' }", "ego.lateral_offset"),
+    ("SaeCar", "yaw_init = 10.0", "[initial] psi = { variable = 'yaw_init' }",
+     "ego.heading_error"),
+    ("SaeCar", "speed_init = 21.0", "[initial] speed = { variable = 'speed_init' }",
+     "ego.speed"),
+    ("SaeCar", "speed_init.scale = 1.5", "[initial] speed", "ego.speed"),
+    # the [parameters] aliases of x0 ... vx0, by the FMU's own name
+    ("FaultyCar", "x_init = 5.0", "[parameters] x0 = 'x_init'", "ego.s0"),
+    ("FaultyCar", "speed_init = 0.0", "[parameters] vx0 = 'speed_init'", "ego.speed"),
+])
+def test_override_contradicting_the_initial_state_is_refused_naming_both_keys(
+        foreign_fmus: dict[str, Path], built_fmus: dict[str, Path], tmp_path: Path, car: str,
+        override: str, binding: str, source: str) -> None:
+    """Before: the SaeCar cases ran silently (exit 0, the car started where the override said);
+    the alias case was refused, as the docs promise for both."""
+    sc = _short(tmp_path, f"[plant.Vehicle]\n{override}\n")
+    out = tmp_path / "out"
+    p = _scmil("run", str(sc), "--out", str(out), "--no-progress", "--no-figure",
+               "--fmu", f"Vehicle={foreign_fmus[car]}", "--portmap", f"Vehicle={PORTMAPS[car]}")
+    assert p.returncode == 2 and "Traceback" not in p.stdout + p.stderr, p.stdout + p.stderr
+    (line,) = [ln for ln in p.stderr.splitlines() if ln.startswith("scmil: error: ")]
+    key = override.split(" =")[0].split(".")[0]
+    for part in (f"{sc}: plant.Vehicle.{key}: contradicts the scenario's own value",
+                 str(PORTMAPS[car]), binding, source):
+        assert part in line, (part, line)
+    assert not (out / "short").exists()
+
+
+@pytest.mark.parametrize(("car", "override"), [
+    ("SaeCar", "x_init = 0.0"), ("SaeCar", "speed_init = 20.0"),
+    ("FaultyCar", "speed_init.scale = 1.0"),
+])
+def test_override_agreeing_with_the_initial_state_runs(foreign_fmus: dict[str, Path],
+                                                       built_fmus: dict[str, Path],
+                                                       tmp_path: Path, car: str,
+                                                       override: str) -> None:
+    p = _scmil("run", str(_short(tmp_path, f"[plant.Vehicle]\n{override}\n")), "--out",
+               str(tmp_path / "out"), "--no-progress", "--no-figure", "--fmu",
+               f"Vehicle={foreign_fmus[car]}", "--portmap", f"Vehicle={PORTMAPS[car]}")
+    assert p.returncode == 0, p.stdout + p.stderr
+    run = json.loads((tmp_path / "out" / "short" / "run.json").read_text())
+    var = override.split(" =")[0].split(".")[0]
+    assert var not in run["parameters"]["Vehicle"] or run["parameters"]["Vehicle"][var] in (
+        0.0, 20.0)
+
+
+def test_summary_line_says_the_simulated_time_reached(foreign_fmus: dict[str, Path],
+                                                      built_fmus: dict[str, Path],
+                                                      tmp_path: Path) -> None:
+    """Before: 'FAIL ... 5 s simulated' for a run that stopped at 3 s."""
+    sc = _short(tmp_path, "[plant.Vehicle]\nfault = 4\nfault_time = 3.0\n", duration=5.0)
+    p = _scmil("run", str(sc), "--out", str(tmp_path / "out"), "--no-progress", "--no-figure",
+               "--fmu", f"Vehicle={foreign_fmus['FaultyCar']}", "--portmap",
+               f"Vehicle={PORTMAPS['FaultyCar']}")
+    assert p.returncode == 1 and "Traceback" not in p.stdout + p.stderr
+    assert "FAIL short: 0 requirement(s), 3 s of 5 s simulated in " in p.stdout, p.stdout
+
+
+def test_simulate_records_its_warnings_in_run_json(foreign_fmus: dict[str, Path],
+                                                   built_fmus: dict[str, Path],
+                                                   tmp_path: Path) -> None:
+    """Before: ``scmil simulate`` printed none and run.json had no ``warnings``."""
+    from harness.scenario.bundled import SCENARIO_DIR
+
+    out = tmp_path / "out"
+    p = _scmil("simulate", str(SCENARIO_DIR.parent / "profiles" / "steer_step.csv"),
+               "--duration", "0.2", "--out", str(out), "--vehicle",
+               str(foreign_fmus["BareCar"]), "--portmap", f"vehicle={PORTMAPS['BareCar']}",
+               "-q", "--no-plot")
+    assert p.returncode == 0, p.stdout + p.stderr
+    warnings = json.loads((out / "run.json").read_text())["warnings"]
+    assert any("InitialUnknowns is empty" in w for w in warnings)
+    assert any("declare no unit" in w for w in warnings)
+    assert all(f"scmil: warning: {w}" in p.stderr for w in warnings)
+
+
+@pytest.mark.parametrize(("fmu", "map_text", "says"), [
+    # pose = "own" on an FMU without the pose outputs: before "unit 'vehicle': ... need the
+    # port map to map psi, vx, input Fx, input delta" (neither FMU nor map)
+    ("Steering", '[inputs]\n[outputs]\nx = "delta"\ny = "theta"\n[parameters]\nm = "J"\n'
+     '[initial]\npose = "own"\nspeed = "preroll"\n',
+     "does not fit Steering.fmu (unit 'vehicle'): its [initial] pose = \"own\" / speed = "
+     "\"preroll\" need the map to bind [outputs] psi, vx and [inputs] Fx, delta"),
+    # no mass for the speed controller: before a KeyError traceback
+    ("Steering", '[inputs]\n[outputs]\nx = "delta"\ny = "theta"\n'
+     '[initial]\npose = "own"\nspeed = "preroll"\n',
+     "does not fit Steering.fmu: it has no variable 'm', the vehicle's mass"),
+    # a canonical output the loop connects is not bound: before the map only
+    ("SaeCar", None, "does not fit SaeCar.fmu: it does not bind the canonical output 'vy'"),
+])
+def test_refusal_of_an_fmu_that_does_not_fit_names_the_fmu_and_the_map(
+        foreign_fmus: dict[str, Path], built_fmus: dict[str, Path], tmp_path: Path,
+        fmu: str, map_text: str | None, says: str) -> None:
+    path = built_fmus[fmu] if fmu in built_fmus else foreign_fmus[fmu]
+    pm = tmp_path / "map.toml"
+    pm.write_text(map_text if map_text is not None else "\n".join(
+        ln for ln in PORTMAPS["SaeCar"].read_text().splitlines() if not ln.startswith("vy =")))
+    p = _scmil("run", str(_short(tmp_path, "")), "--out", str(tmp_path / "out"),
+               "--no-progress", "--no-figure", "--fmu", f"Vehicle={path}", "--portmap",
+               f"Vehicle={pm}")
+    assert p.returncode == 2 and "Traceback" not in p.stdout + p.stderr, p.stdout + p.stderr
+    (line,) = [ln for ln in p.stderr.splitlines() if ln.startswith("scmil: error: ")]
+    assert line.startswith(f"scmil: error: port map {pm}: ") and says in line, line

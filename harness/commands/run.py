@@ -1,13 +1,15 @@
 """``scmil run SCENARIO... --out DIR``: closed-loop runs of scenario files, with results.
 
 Per scenario it writes ``DIR/<stem>/`` (see :mod:`harness.scenario.runner`). Before any run:
-every scenario is loaded (a bad one is printed and nothing runs, exit 2), stems must be plain
-names and unique, ``DIR`` is created and tested for writability and locked against a second
-writer. The exit status is 1 when a requirement (of the kinds of ``--gate``, default all) fails
-or is not evaluable, or a run fails (its partial results are kept); an accepted deviation does
-not fail it, 2 for a bad input (a scenario that cannot be built is reported and the others still
-run), 130 / 143 after Ctrl-C / SIGTERM (the interrupted run's partial results are written,
-``completed: false``).
+every ``--fmu``'s archive is checked and its binary against the interface it declares (loaded in
+a child process: :func:`harness.fmi.entry_points.check_binary`), every scenario is loaded (a bad
+one is printed and nothing runs, exit 2), stems must be plain names and unique, ``DIR`` is
+created and tested for writability and locked against a second writer. The exit status is 1
+when a requirement (of the kinds of ``--gate``, default all) fails or is not evaluable, or a run
+fails (its partial results are kept; its line says the simulated time it reached); an accepted
+deviation does not fail it, 2 for a bad input (a scenario that cannot be built is reported and
+the others still run), 130 / 143 after Ctrl-C / SIGTERM (the interrupted run's partial results
+are written, ``completed: false``).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from harness.commands.placement import add_placement_arguments, check_fmu_timeou
 from harness.cosim.interrupt import STOP
 from harness.cosim.system import ConfigError
 from harness.errors import UserError, cli_message
+from harness.fmi.entry_points import check_binary
 from harness.fmi.fmu_unit import check_archive
 from harness.fmi.portmap import load_portmap
 from harness.inputs import check_file
@@ -123,13 +126,16 @@ def main(argv: list[str] | None = None) -> int:
         args.hil_config = load_hil_config(args.bus)  # a bad file: scmil: error: ..., exit 2
     # --- end HiL ---
     # every input and the output folder are checked before any work
-    check_fmu_timeout(args)
+    timeout = check_fmu_timeout(args)
     fmu_over = _model_paths(args.fmu, "--fmu")
     for path in fmu_over.values():
         check_archive(path)  # a zip with a modelDescription; its fit when the system is built
     portmaps = _model_paths(args.portmap, "--portmap")
-    for path in portmaps.values():
-        load_portmap(path)  # syntax now; the fit to its FMU when the system is built
+    maps = {m: load_portmap(p) for m, p in portmaps.items()}  # syntax now; the fit later
+    for model, path in fmu_over.items():  # its binary against what it declares (in a child)
+        pm = maps.get(model)
+        check_binary(path, pm.import_options.get("interface") if pm else None, timeout,
+                     pm.where if pm else None)
     scenarios = _load_all(args.scenarios)
     if scenarios is None:
         return 2
@@ -192,6 +198,16 @@ def _print_hil(hil: object) -> None:
           f"{_fmt(rtt['p99'])} ms")
 
 
+def _simulated(r: RunResult) -> str:
+    """``25 s simulated``, or for a run that stopped early the time it reached (its last
+    recorded instant) of the scenario's duration."""
+    if r.error is None and r.interrupted is None:
+        return f"{r.sim_time:g} s simulated"
+    t = r.series.get("time", ())
+    reached = float(t[-1]) if len(t) else 0.0
+    return f"{reached:g} s of {r.scenario.duration:g} s simulated"
+
+
 def _print_result(r: RunResult) -> None:
     from reports.judge import scenario_status, status_word
 
@@ -201,7 +217,7 @@ def _print_result(r: RunResult) -> None:
     devs = sorted({v.deviation for v in r.verdicts if v.deviation})
     extra = f" ({', '.join(devs)})" if devs else ""
     print(f"{mark}{extra} {sc.stem}: {len(r.verdicts)} requirement(s), "
-          f"{r.sim_time:g} s simulated in {r.wall_time:.2f} s -> {r.out_dir}")
+          f"{_simulated(r)} in {r.wall_time:.2f} s -> {r.out_dir}")
     for w in r.warnings:
         print(f"  warning: {w}")
     if r.error:

@@ -7,7 +7,9 @@ two FMUs; inputs without a column keep their start values (``Fx`` = 0: coasting)
 interpolated linearly between breakpoints (``--hold`` for zero-order hold). Results:
 ``DIR/timeseries.csv`` (``time`` + every output, canonical names), ``DIR/timeseries.png`` and
 ``DIR/run.json`` (profile and FMUs with their hashes, parameters, steps, tool versions, git,
-``completed`` / ``error``: written for a failed or interrupted run too).
+``completed`` / ``error``: written for a failed or interrupted run too; ``warnings``: what the
+run coped with, also printed, as ``scmil run``). A ``--vehicle`` / ``--steering`` FMU's binary is
+checked against the interface it declares before anything runs (as ``scmil run --fmu``).
 
 Example: ``scmil simulate harness/scenario/profiles/steer_step.csv --duration 5 --out results/demo``
 """
@@ -27,8 +29,10 @@ from harness.cosim.interrupt import STOP, RunInterrupted
 from harness.cosim.master import Master, SimulationError
 from harness.cosim.recorder import Recorder
 from harness.cosim.system import ConfigError, System
+from harness.fmi.entry_points import check_binary
 from harness.fmi.fmu_unit import FmuArchiveError, check_archive
 from harness.fmi.isolated import IsolatedUnit
+from harness.fmi.portmap import load_portmap
 from harness.inputs import check_file, check_size, number, sha256_file
 from harness.outputs import OutputLock, atomic_path, atomic_write_text, prepare_out_dir
 from harness.scenario.open_loop import open_loop_system
@@ -121,6 +125,11 @@ def main(argv: list[str] | None = None) -> int:
             check_archive(check_file(path, "FMU", FmuArchiveError, max_bytes=2**31))
     params = _parse_params(args.param)
     timeout = check_fmu_timeout(args)
+    for unit, path in (("vehicle", args.vehicle), ("steering", args.steering)):
+        if path is not None:  # its binary against what it declares (loaded in a child)
+            pm = load_portmap(maps[unit]) if unit in maps else None
+            check_binary(path, pm.import_options.get("interface") if pm else None, timeout,
+                         pm.where if pm else None)
     profile = ProfileUnit.from_csv(args.profile, interp="hold" if args.hold else "linear")
     step = number(args.step, "--step", ConfigError, lo=MIN_STEP, hi=1.0, unit="s")
     if args.duration is None and profile._t[-1] <= 0.0:
@@ -174,11 +183,13 @@ def main(argv: list[str] | None = None) -> int:
                          out, run)
 
 
-def _write_run(out: Path, run: dict[str, Any], wall: float, failure: Exception | None) -> None:
-    """run.json: what ran, with what, and whether it finished (also after a failure)."""
+def _write_run(out: Path, run: dict[str, Any], wall: float, failure: Exception | None,
+               warnings: list[str]) -> None:
+    """run.json: what ran, with what, whether it finished (also after a failure) and what the
+    run coped with (``warnings``, as ``scmil run`` writes them)."""
     doc = {**run, **provenance(), "wall_time_s": wall, "completed": failure is None,
            "error": None if failure is None else str(failure),
-           "interrupted": isinstance(failure, RunInterrupted)}
+           "interrupted": isinstance(failure, RunInterrupted), "warnings": warnings}
     atomic_write_text(out / "run.json", json.dumps(doc, indent=2) + "\n")
 
 
@@ -207,12 +218,18 @@ def _simulate(args: argparse.Namespace, system: System, duration: float, n: int,
             if bar:
                 bar.close()
         wall = time.perf_counter() - t_wall
+        warnings = [w for u in system.units.values() for w in getattr(u, "warnings", [])]
+        if getattr(master, "fast_path_off", None):
+            warnings.append("master fast path cannot apply (slower, same results): "
+                            f"{master.fast_path_off}")
+        for w in warnings:
+            print(f"scmil: warning: {w}", file=sys.stderr)
         csv_path = None
         if rec is not None and len(rec):
             with atomic_path(out / "timeseries.csv") as tmp:
                 rec.to_csv(tmp)
             csv_path = out / "timeseries.csv"
-        _write_run(out, run, wall, failure)
+        _write_run(out, run, wall, failure, warnings)
     if failure is not None:
         what = "stopped" if isinstance(failure, RunInterrupted) else "simulation failed"
         print(f"scmil simulate: {what}: {failure}", file=sys.stderr)

@@ -4,6 +4,8 @@
 what must never reach extraction or FMPy's parser:
 
 - not a file, not a zip, a corrupt zip, encrypted entries;
+- a member whose data does not match its CRC-32 (every member is read once per file version
+  and process: a binary damaged in transit is refused here, not half-way through extraction);
 - hostile entries: absolute paths, ``..`` components (zip-slip), symbolic links, more than
   :data:`MAX_ENTRIES` entries, an uncompressed total above :data:`MAX_UNPACKED` or an entry
   compressed more than :data:`MAX_RATIO` : 1 (zip bombs; sizes are read from the central
@@ -25,6 +27,7 @@ import re
 import stat
 import xml.etree.ElementTree as ET
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -107,6 +110,30 @@ def _entries(path: Path, fail: Any) -> tuple[set[str], bytes]:
     except (OSError, EOFError, ValueError, NotImplementedError) as e:  # e.g. bad CRC, method
         raise fail(f"corrupt zip archive: {type(e).__name__}: {e}") from e
     return names, xml
+
+
+#: (resolved path, size, mtime) of archives whose members all matched their CRC-32
+_CRC_OK: set[tuple[str, int, int]] = set()
+
+
+def _check_crc(path: Path, fail: Any) -> None:
+    """Read every member once (bounded by the size checks of :func:`_entries`)."""
+    st = path.stat()
+    key = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+    if key in _CRC_OK:
+        return
+    try:
+        with zipfile.ZipFile(path) as z:
+            for info in z.infolist():
+                if not info.is_dir():
+                    with z.open(info) as f:
+                        while f.read(1 << 20):
+                            pass
+    except zipfile.BadZipFile as e:  # "Bad CRC-32 for file '...'"
+        raise fail(f"corrupt zip archive: {e}") from e
+    except (OSError, EOFError, ValueError, NotImplementedError, zlib.error) as e:
+        raise fail(f"corrupt zip archive: {type(e).__name__}: {e}") from e
+    _CRC_OK.add(key)
 
 
 def _parse(xml: bytes, fail: Any) -> ET.Element:
@@ -194,5 +221,6 @@ def check_archive(path: str | Path, interface: str | None = None) -> ArchiveInfo
             f"no binary for this platform: {binary} is missing "
             f"(binaries for: {', '.join(p for p in platforms if p) or 'none'})"
         )
+    _check_crc(path, fail)
     return ArchiveInfo(path, md, binary, fmi_version, interface, problems,
                        _empty_initial_unknowns(root))

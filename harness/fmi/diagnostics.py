@@ -1,5 +1,8 @@
 """Imperfections of an FMU (and of its port map) that the harness copes with: as warnings.
 
+Among them: an FMU with both interfaces whose other half's binary is broken
+(:func:`harness.fmi.entry_points.check_binary`, made before any scenario).
+
 Nothing is assumed silently. Each function returns plain strings ``"<FMU file>: <what>; <what
 the harness does instead>"``; the units keep them in ``unit.warnings``, ``scmil run`` prints them
 and writes them to ``run.json`` (``"warnings"``), ``scmil check-fmu`` lists them.
@@ -62,6 +65,8 @@ def unit_warnings(md: Any, pm: PortMap, fmu_path: str | Path) -> list[str]:
 
 def fmu_warnings(info: ArchiveInfo, pm: PortMap) -> list[str]:
     """Every warning of one FMU bound through ``pm``."""
+    from harness.fmi.entry_points import binary_warnings
+
     md = info.model_description
-    return [*archive_warnings(info), *dependency_warnings(md, pm, info.path),
-            *unit_warnings(md, pm, info.path)]
+    return [*archive_warnings(info), *binary_warnings(info.path),
+            *dependency_warnings(md, pm, info.path), *unit_warnings(md, pm, info.path)]

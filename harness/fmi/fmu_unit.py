@@ -63,11 +63,15 @@ _STATUS = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
 
 
 class FmuError(RuntimeError):
-    """An FMI call failed (fmi2Error / fmi2Fatal)."""
+    """An FMI call failed (fmi2Error / fmi2Fatal), or the worker process of an out-of-process
+    FMU failed; the message is one line. ``detail``: the worker's Python traceback, if any
+    (not in the message: ``scmil --debug`` prints it)."""
 
-    def __init__(self, message: str, unit: str, call: str, time: float | None, status: int):
+    def __init__(self, message: str, unit: str, call: str, time: float | None, status: int,
+                 detail: str | None = None):
         super().__init__(message)
         self.unit, self.call, self.time, self.status = unit, call, time, status
+        self.detail = detail
 
 
 # -- logging: one callbacks struct for every instance, dispatched by instance name ------------
@@ -363,8 +367,13 @@ class FmuUnit(Unit):
         """Unpack into a private temp folder (removed at terminate) and pick an instance name."""
         self._dir = tempfile.mkdtemp(prefix=f"scmil_{self.archive.model_identifier}_")
         self._finalizer = weakref.finalize(self, _cleanup, self._dir)
-        with zipfile.ZipFile(self.path) as z:  # entries were checked in check_archive
-            z.extractall(self._dir)
+        try:
+            with zipfile.ZipFile(self.path) as z:  # entries were checked in check_archive
+                z.extractall(self._dir)
+        except (OSError, EOFError, zipfile.BadZipFile, NotImplementedError) as e:
+            # e.g. the file changed since it was checked, or the disk is full
+            raise FmuArchiveError(f"cannot extract the archive: {type(e).__name__}: {e}",
+                                  where=str(self.path)) from e
         inst = self.name
         n = 1
         while inst in _instances:
@@ -374,7 +383,12 @@ class FmuUnit(Unit):
         _instances[inst] = self
 
     def _load(self, cls: Any) -> Any:
-        """The FMPy wrapper ``cls`` (FMU2Slave, FMU3Slave, FMU2Model, ...) on the binary."""
+        """FMPy's wrapper ``cls`` (FMU2Slave, FMU3Slave, FMU2Model, ...) on the binary, as
+        :func:`harness.fmi.entry_points.loader` makes it: a function the interface needs and
+        the binary lacks is an :class:`FmuArchiveError` naming them."""
+        from harness.fmi.entry_points import MissingFunctions, lacks_message, loader
+
+        cls = loader(self.fmi_version, self.archive.interface)
         try:
             fmu = cls(
                 guid=self.model_description.guid,
@@ -382,8 +396,13 @@ class FmuUnit(Unit):
                 unzipDirectory=self._dir,
                 instanceName=self.instance_name,
             )
-        except Exception as e:
-            raise FmuArchiveError(f"{self.path}: cannot load the FMU's binary: {e}") from e
+        except MissingFunctions as e:
+            raise FmuArchiveError(lacks_message(self.archive, e.names),
+                                  where=str(self.path)) from None
+        except Exception as e:  # name the archive member, not the private copy
+            what = str(e).replace(f"{self._dir}/", "")
+            raise FmuArchiveError(f"cannot load the FMU's binary: {what}",
+                                  where=str(self.path)) from e
         self._fmu = fmu
         return fmu
 

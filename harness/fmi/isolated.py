@@ -27,6 +27,7 @@ builds an in-process FMU unit (the FMI 2/3 CS/ME factory drops in there).
 
 from __future__ import annotations
 
+import logging
 import os
 import pickle
 import select
@@ -41,11 +42,15 @@ import weakref
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from harness.cosim.system import ConfigError
 from harness.cosim.unit import Unit
+from harness.errors import UserError
 from harness.fmi import protocol as P
 from harness.fmi.factory import open_fmu
 from harness.fmi.fmu_unit import FmuArchiveError, FmuError
 from harness.fmi.portmap import PortMap, PortMapError
+
+log = logging.getLogger(__name__)
 
 #: default per-call watchdog (s); ``scmil run --fmu-timeout``
 DEFAULT_TIMEOUT = 10.0
@@ -123,6 +128,15 @@ class _SameCpu:
 
 
 _SAME_CPU = _SameCpu()
+
+#: user errors the worker reports by family (harness.fmi.worker.USER_FAMILIES)
+_USER_ERRORS: dict[str, type[UserError]] = {
+    "FmuArchiveError": FmuArchiveError, "PortMapError": PortMapError,
+    "ConfigError": ConfigError, "UserError": UserError}
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split()) if "\n" in str(text) else str(text)
 
 
 def _cleanup(proc: subprocess.Popen | None, fds: Sequence[int], directory: str) -> None:
@@ -266,16 +280,31 @@ class IsolatedUnit(Unit):
                 what = f"the worker process exited with status {rc}"
             raise self._fail(what, call, t)
         if body[:1] == P.ERROR:
-            e = pickle.loads(body[1:])
-            if e.get("call") is None and "traceback" in e:
-                if e["type"] in ("FmuArchiveError", "PortMapError", "ConfigError"):
-                    raise (PortMapError if e["type"] == "PortMapError" else
-                           FmuArchiveError)(e["message"])
-                raise FmuError(f"FMU {self.name!r} ({self.path.name}, worker process): "
-                               f"{e['type']}: {e['message']}\n{e['traceback']}", self.name,
-                               "worker", self._t, 3)
-            raise FmuError(e["message"], self.name, e["call"], e["time"], e["status"])
+            raise self._worker_error(pickle.loads(body[1:]))
         return body
+
+    def _worker_error(self, e: dict) -> Exception:
+        """The worker's failure (data, see :func:`harness.fmi.worker._error`) as the exception
+        the in-process unit would have raised; a Python error of the worker itself becomes an
+        FmuError naming the call and time, its traceback only in ``detail`` (and on stderr
+        when ``SCMIL_DEBUG`` is set: ``scmil --debug``)."""
+        if e.get("user"):
+            cls = _USER_ERRORS.get(e.get("family"), UserError)
+            what = e.get("what") if e.get("what") is not None else e.get("message", "")
+            return cls(what, where=e.get("where"))
+        if e.get("fmi"):
+            return FmuError(_one_line(e["message"]), self.name, e["call"], e["time"],
+                            e["status"])
+        t = e.get("time")
+        at = f" at t = {t:.6g} s" if t is not None else ""
+        tb = e.get("traceback")
+        if os.environ.get("SCMIL_DEBUG") and tb:
+            print(f"scmil: debug: traceback in the worker process of FMU {self.name!r}:\n{tb}",
+                  file=sys.stderr)
+        return FmuError(f"FMU {self.name!r} ({self.path.name}, worker process): {e['type']}: "
+                        f"{_one_line(e['message'])} during {e['call']}{at} (an error of the "
+                        "harness's worker process, not an FMI status; scmil --debug prints its "
+                        "traceback)", self.name, e["call"], t, 3, detail=tb)
 
     def _stop(self) -> None:
         if getattr(self, "_pinned", False):
@@ -293,8 +322,14 @@ class IsolatedUnit(Unit):
     def initialize(self, t0: float) -> None:
         self._t = t0
         self._start()
-        body = self._request(P.SETUP + pickle.dumps(self._setup), max(INIT_TIMEOUT,
-                                                                         self.timeout))
+        try:
+            body = self._request(P.SETUP + pickle.dumps(self._setup),
+                                 max(INIT_TIMEOUT, self.timeout))
+        except Exception:  # no unit in the worker: nothing to bring to a safe state
+            if self._dead is None:
+                self._dead = "its FMU unit could not be set up"
+                self._stop()
+            raise
         self._has_update = bool(pickle.loads(body[1:]))
         self._request(P.INIT + P.TIME.pack(t0), max(INIT_TIMEOUT, self.timeout))
         self._last_in = self._cached = None
@@ -341,22 +376,30 @@ class IsolatedUnit(Unit):
             self._request(P.BATCH + b"".join(batch), self.timeout)
 
     def safe_state(self) -> None:
+        """Ask the worker for the safe state. The run already failed: what goes wrong here is
+        one warning line (logger ``harness.fmi.isolated``), never an exception."""
         self._batch = []  # the run failed: do not replay what followed the failure
-        if self._dead is None and self._proc is not None:
+        last: Exception | None = None
+        for _ in range(2):  # the first reply read may be the prefetched step's error
+            if self._dead is not None or self._proc is None:
+                break
             try:
                 self._request(P.SAFE, self.timeout)
-            except FmuError as e:  # e.g. the prefetched step's error: the run already failed
-                if self._dead is None:
-                    self._request(P.SAFE, self.timeout)
-                else:
-                    raise e
+                return
+            except (FmuError, UserError) as e:
+                last = e
+        if last is not None:
+            log.warning("%s: safe state not commanded: %s", self.name, last)
 
     def terminate(self) -> None:
         try:
             if self._dead is None and self._proc is not None:
-                self._flush()
-                self._request(P.TERMINATE, self.timeout)
-                self._proc.wait(timeout=self.timeout)
+                try:
+                    self._flush()
+                    self._request(P.TERMINATE, self.timeout)
+                    self._proc.wait(timeout=self.timeout)
+                except (FmuError, UserError, subprocess.TimeoutExpired) as e:  # one line
+                    log.warning("%s: terminate in the worker process failed: %s", self.name, e)
         finally:
             self._dead = self._dead or "terminated"
             self._stop()

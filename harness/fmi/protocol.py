@@ -10,7 +10,9 @@ carry pickles.
 
 Batch entries: ``i`` + n_in doubles (set inputs), ``u`` + t (update), ``s`` + t, h (step),
 ``g`` (get outputs; always last). Responses: ``o`` + n_out doubles, ``k`` + pickle (ok),
-``e`` + pickle of the error's fields.
+``e`` + pickle of the failure as data (:func:`harness.fmi.worker._error`: type, message, user
+error family with where / what, FMI call or request, simulated time, status; the traceback in
+a field of its own, printed only with ``SCMIL_DEBUG`` / ``scmil --debug``).
 
 Before each entry the worker writes its operation and time into a small shared breadcrumb
 (:class:`Breadcrumb`, an mmap of a file in the private temp folder), so after a crash or a hang

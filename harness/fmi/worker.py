@@ -5,11 +5,15 @@ code as without isolation) and serves the proxy's requests (:mod:`harness.fmi.pr
 ``terminate`` or the end of its input pipe (the parent went away). SIGINT is ignored: Ctrl-C is
 the parent's to handle (it then asks for the safe state and terminate). If the FMU's code
 crashes, this process dies and the proxy reports the signal; its temp files live in the
-parent's private folder (``TMPDIR``), which the parent removes.
+parent's private folder (``TMPDIR``), which the parent removes. Every failure of a request
+goes back as data (:func:`_error`: type, message, FMI call or request, simulated time; the
+traceback separately), so nothing this process prints contains a traceback unless
+``SCMIL_DEBUG`` is set (``scmil --debug``).
 """
 
 from __future__ import annotations
 
+import os
 import pickle
 import signal
 import struct
@@ -19,18 +23,30 @@ from pathlib import Path
 
 from harness.fmi import protocol as P
 
+#: user-error families that cross the pipe as themselves (the parent raises the same kind)
+USER_FAMILIES = ("FmuArchiveError", "PortMapError", "ConfigError", "UserError")
 
-def _error(e: BaseException) -> bytes:
-    fields = {"type": type(e).__name__, "message": str(e), "call": getattr(e, "call", None),
-              "time": getattr(e, "time", None), "status": getattr(e, "status", 3)}
-    if not hasattr(e, "call"):
-        fields["traceback"] = traceback.format_exc(limit=8)
+
+def _error(e: BaseException, op: bytes, t: float) -> bytes:
+    """The failure as data (never as text with a traceback in it): its type, message, the
+    FMI call (or the request) and simulated time; the traceback travels separately, for
+    ``scmil --debug``."""
+    from harness.errors import UserError
+
+    user = isinstance(e, UserError)
+    fmi = not user and all(hasattr(e, a) for a in ("unit", "call", "time", "status"))
+    family = next((c.__name__ for c in type(e).__mro__ if c.__name__ in USER_FAMILIES),
+                  "UserError") if user else None
+    fields = {"type": type(e).__name__, "message": str(e), "user": user, "family": family,
+              "what": getattr(e, "what", None), "where": getattr(e, "where", None),
+              "fmi": fmi, "call": e.call if fmi else P.CALLS.get(op, repr(op)),
+              "time": e.time if fmi else (None if op in (P.SETUP, b"\0") else t),
+              "status": e.status if fmi else 3,
+              "traceback": traceback.format_exc()}
     return P.ERROR + pickle.dumps(fields)
 
 
 def serve(rfd: int, wfd: int, crumb: P.Breadcrumb) -> int:
-    import os
-
     from harness.fmi.isolated import in_process_unit
 
     unit = None
@@ -42,12 +58,14 @@ def serve(rfd: int, wfd: int, crumb: P.Breadcrumb) -> int:
         msg = P.read_frame(rfd, os.read(rfd, 65536))  # one read per request, as a rule
         if not msg:
             return 0  # parent closed the pipe
-        op = msg[:1]
+        op = op_now = msg[:1]
         try:
+            if unit is None and op in (P.BATCH, P.INIT):
+                raise RuntimeError("the FMU unit was not set up (its setup request failed)")
             if op == P.BATCH:
                 pos, end = 1, len(msg)
                 while pos < end:
-                    sub = msg[pos:pos + 1]
+                    sub = op_now = msg[pos:pos + 1]
                     pos += 1
                     if sub == P.SET:
                         vals = in_fmt.unpack_from(msg, pos)
@@ -86,7 +104,8 @@ def serve(rfd: int, wfd: int, crumb: P.Breadcrumb) -> int:
                 reply = P.OK + pickle.dumps(None)
             elif op == P.SAFE:
                 crumb.write(op, unit_t)
-                unit.safe_state()
+                if unit is not None:  # None: its setup failed, nothing runs
+                    unit.safe_state()
                 reply = P.OK + pickle.dumps(None)
             elif op == P.TERMINATE:
                 crumb.write(op, unit_t)
@@ -97,15 +116,24 @@ def serve(rfd: int, wfd: int, crumb: P.Breadcrumb) -> int:
             else:
                 raise RuntimeError(f"worker: unknown request {op!r}")
         except Exception as e:  # reported to the proxy, which raises it in the parent
-            reply = _error(e)
+            reply = _error(e, op_now, unit_t)
         os.write(wfd, P.frame(reply))
 
 
 def main(argv: list[str]) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    rfd, wfd = int(argv[0]), int(argv[1])
-    crumb = P.Breadcrumb(Path(argv[2]))
-    return serve(rfd, wfd, crumb)
+    try:
+        rfd, wfd = int(argv[0]), int(argv[1])
+        crumb = P.Breadcrumb(Path(argv[2]))
+        return serve(rfd, wfd, crumb)
+    except BrokenPipeError:  # the parent went away
+        return 0
+    except Exception as e:  # outside any request (a broken pipe protocol): one line, no
+        # traceback (SCMIL_DEBUG=1: the traceback too); the proxy reports the exit status
+        if os.environ.get("SCMIL_DEBUG"):
+            traceback.print_exc()
+        print(f"scmil: worker process: {type(e).__name__}: {e}", file=sys.stderr)
+        return 70
 
 
 if __name__ == "__main__":

@@ -20,17 +20,31 @@ PI on ``vx`` towards the scenario's initial speed, the vehicle's mass); at t0 th
 taken from wherever the car then is. A pre-roll that ends further than :data:`SPEED_TOLERANCE`
 from the scenario's speed fails the run's initialization naming the reached speed and the
 ``preroll_time`` to raise.
+
+One rule for contradictions (:func:`check_override`): a scenario override
+(``[plant.Vehicle] <name> = ...``) of a variable the port map binds for the initial state (under
+``[initial]``, or the ``x0, y0, psi0, vx0`` parameters through ``[parameters]`` aliases), named
+by its alias or by the FMU's own name, is refused when its value differs from the scenario's
+own (``ego.*``), naming both keys; an equal value is harmless and set once.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from harness.cosim.system import ConfigError
 from harness.cosim.unit import Unit
+from harness.fmi.portmap import LEGACY_INITIAL, InitialPlan, PortMapError
 from harness.world.speed import SpeedUnit
+
+#: where the scenario's own value of each initial-state quantity comes from
+SCENARIO_SOURCE = {"x": "ego.s0 / ego.lateral_offset (the road's start pose)",
+                   "y": "ego.s0 / ego.lateral_offset (the road's start pose)",
+                   "psi": "ego.heading_error (+ the road's heading)", "speed": "ego.speed"}
 
 #: |vx - v0| allowed at the end of a pre-roll (m/s): 1 % of v0 plus 0.05 m/s
 SPEED_TOLERANCE = (0.01, 0.05)
@@ -50,13 +64,16 @@ class PoseFrame(Unit):
         self.output_dependencies = inner.output_dependencies
         outs = [p.name for p in inner.outputs]
         ins = [p.name for p in inner.inputs]
-        need = [n for n in ("x", "y", "psi") if n not in outs]
-        if preroll is not None:
-            need += [n for n in ("vx",) if n not in outs]
-            need += [f"input {n}" for n in ("Fx", "delta") if n not in ins]
-        if need:
-            raise ConfigError(f"unit {inner.name!r}: pose = \"own\" / speed = \"preroll\" need "
-                              f"the port map to map {', '.join(need)}")
+        need_out = [n for n in ("x", "y", "psi", *(("vx",) if preroll else ())) if n not in outs]
+        need_in = [n for n in (("Fx", "delta") if preroll else ()) if n not in ins]
+        if need_out or need_in:
+            pm = getattr(getattr(inner, "portmap", None), "where", "<identity port map>")
+            fmu = Path(getattr(inner, "path", inner.name)).name
+            need = [f"[{k}] {', '.join(v)}" for k, v in (("outputs", need_out),
+                                                          ("inputs", need_in)) if v]
+            raise PortMapError(f"does not fit {fmu} (unit {inner.name!r}): its [initial] pose = "
+                               "\"own\" / speed = \"preroll\" need the map to bind "
+                               f"{' and '.join(need)}", where=f"port map {pm}")
         self._ix = outs.index("x"), outs.index("y"), outs.index("psi")
         self._ins = ins
         self._target = (x0, y0, psi0)
@@ -137,3 +154,47 @@ class PoseFrame(Unit):
 
     def terminate(self) -> None:
         self.inner.terminate()
+
+
+@dataclass(frozen=True)
+class Bound:
+    """One FMU variable the port map binds for the initial state."""
+
+    key: str  # its key among the runner's values (InitialPlan.parameters)
+    binding: str  # the port-map key that binds it, e.g. "[initial] x"
+    source: str  # the scenario keys its value comes from
+
+
+def bound_variables(plan: InitialPlan, aliases: Mapping[str, str],
+                    portmap: str) -> dict[str, Bound]:
+    """FMU variable -> :class:`Bound`, for each variable ``plan`` sets from the scenario."""
+    legacy = {v: k for k, v in LEGACY_INITIAL.items()}
+    if plan.legacy:
+        return {aliases.get(n, n): Bound(n, f"[parameters] {n}" + (
+            f" = {aliases[n]!r}" if n in aliases else " (the FMU's own parameter)"),
+            SCENARIO_SOURCE[legacy[n]]) for n in LEGACY_INITIAL.values()}
+    return {b.variable: Bound(b.variable, f"[initial] {k} = {{ variable = {b.variable!r} }}",
+                              SCENARIO_SOURCE[k]) for k, b in plan.bindings.items()}
+
+
+def check_override(where: str, name: str, var: str, override: Any, own: Mapping[str, float],
+                   bound: Mapping[str, Bound], portmap: str) -> bool:
+    """Is the override ``name`` (of FMU variable ``var``; a value or a scale, applied to the
+    scenario's value) of an initial-state variable? Then it must agree with the scenario's own
+    value (``own``: the runner's values), else a :class:`ScenarioError` names both keys.
+    ``where``: ``<scenario>: plant.Vehicle``."""
+    b = bound.get(var)
+    if b is None:
+        return False
+    mine = own[b.key]
+    value = override.apply(mine)
+    if not math.isclose(value, mine, rel_tol=1e-12, abs_tol=1e-12):
+        from harness.scenario.loader import ScenarioError
+
+        via = f" (the map's alias of {var!r})" if name != var else ""
+        raise ScenarioError(f"{where}.{name}: contradicts the scenario's own value: the port "
+                            f"map {portmap} binds {b.binding}, which the runner sets to "
+                            f"{mine:g} from {b.source}; this override{via} gives {value:g}: "
+                            f"change {b.source.split(' (')[0]} instead, or drop "
+                            f"{where.rsplit(': ', 1)[-1]}.{name}")
+    return True

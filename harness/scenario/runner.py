@@ -148,22 +148,23 @@ def _preview_grid(md: Any) -> tuple[int, float]:
 
 
 def _plant_parameters(sc: Scenario, fmu_name: str, md: Any, base: Mapping[str, float],
-                      aliases: Mapping[str, str]) -> dict[str, float]:
-    """Scenario overrides on top of ``base``; names may be FMU parameters or port-map aliases."""
+                      aliases: Mapping[str, str], bound: Mapping[str, Any] | None = None,
+                      portmap: str = "") -> dict[str, float]:
+    """Scenario overrides on top of ``base``; names may be FMU parameters or port-map aliases.
+    ``bound``: the variables the map binds for the initial state, whose overrides must agree
+    with the scenario (:func:`harness.scenario.initial_state.check_override`)."""
+    from harness.scenario.initial_state import check_override
+
     params = dict(base)
     known = {v.name for v in md.modelVariables if v.causality == "parameter"}
-    set_by_runner = {aliases.get(n, n): n for n in base}
     for name, ov in sc.plant.get(fmu_name, {}).items():
         var = aliases.get(name, name)
         if var not in known:
             raise ScenarioError(f"{sc.path}: plant.{fmu_name}.{name}: unknown parameter of "
                                 f"{fmu_name}.fmu; it has {', '.join(sorted(known))}")
-        if var in set_by_runner and name not in base:  # an alias of what the scenario sets
-            from harness.scenario.loader import RUNNER_SET
-            n = set_by_runner[var]
-            raise ScenarioError(f"{sc.path}: plant.{fmu_name}.{name}: contradicts the "
-                                f"scenario's own value: {name} is the port map's alias of {n}, "
-                                f"which the runner sets from {RUNNER_SET.get(n, n)}")
+        if check_override(f"{sc.path}: plant.{fmu_name}", name, var, ov, base, bound or {},
+                          portmap):
+            continue  # the runner sets it already, to the same value
         start = params.get(name, _fmu_start(md, var))
         params[name] = ov.apply(start)
         _check_range(md, var, params[name], f"{sc.path}: plant.{fmu_name}.{name}", fmu_name)
@@ -183,10 +184,11 @@ def _check_ports(con: Sequence[tuple[str, str]], fmus: Mapping[str, Any],
         missing = [f"output {p!r}" for p in need_out if p not in outs]
         missing += [f"input {p!r}" for p in need_in if p not in ins]
         if missing:
-            where = str(maps[model]) if maps[model].is_file() else (
+            where = f"port map {maps[model]}" if maps[model].is_file() else (
                 f"{fmu_paths[model]} (no port map: its variables are taken by name)")
-            raise PortMapError(f"does not bind the canonical {', '.join(missing)} that the "
-                               f"closed loop connects for {model}; add it under "
+            raise PortMapError(f"does not fit {Path(fmu_paths[model]).name}: it does not bind "
+                               f"the canonical {', '.join(missing)} that the closed loop "
+                               f"connects for {model}; add it under "
                                f"[{'outputs' if missing[0].startswith('output') else 'inputs'}]",
                                where=where)
 
@@ -307,8 +309,11 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     plan = initial_plan(bind(load_portmap(vmap), mds["Vehicle"], fmu_paths["Vehicle"])
                         if vmap.is_file() else identity_portmap(mds["Vehicle"]),
                         mds["Vehicle"], fmu_paths["Vehicle"])
+    from harness.scenario.initial_state import bound_variables
+    where = str(vmap) if vmap.is_file() else f"<identity port map> of {fmu_paths['Vehicle']}"
     veh_params = _plant_parameters(sc, "Vehicle", mds["Vehicle"], plan.parameters(
-        x0, y0, psi0, sc.ego.speed), aliases["Vehicle"])
+        x0, y0, psi0, sc.ego.speed), aliases["Vehicle"],
+        bound_variables(plan, aliases["Vehicle"], where), where)
     ste_params = _plant_parameters(sc, "Steering", mds["Steering"], {}, aliases["Steering"])
     ctl_md = mds["SharedController"]
     ctl_params = dict(sc.controller.parameters)
@@ -338,7 +343,15 @@ def build_system(sc: Scenario, fmu_paths: Mapping[str, Path] | None = None,
     traffic = TrafficUnit(road, sc.traffic, s0_ego=sc.ego.s0, step_size=rates["traffic"])
     risk = RiskUnit(sc.traffic, ego_length=sc.ego.length, ego_width=sc.ego.width,
                     step_size=rates["risk"])
-    mass = veh_params.get("m", _fmu_start(mds["Vehicle"], aliases["Vehicle"].get("m", "m")))
+    try:
+        mass = (veh_params["m"] if "m" in veh_params
+                else _fmu_start(mds["Vehicle"], aliases["Vehicle"].get("m", "m")))
+    except KeyError:  # an FMU that does not fit: name it and its map
+        from harness.fmi.portmap import PortMapError
+        raise PortMapError(f"does not fit {Path(fmu_paths['Vehicle']).name}: it has no "
+                           f"variable {aliases['Vehicle'].get('m', 'm')!r}, the vehicle's mass "
+                           "that the speed controller needs; alias the FMU's mass parameter in "
+                           "[parameters] m = \"...\"", where=f"port map {where}") from None
     if plan.pose_own:
         from harness.scenario.initial_state import PoseFrame
         vehicle = PoseFrame(vehicle, x0, y0, psi0, (plan.preroll_time, sc.ego.speed, mass)

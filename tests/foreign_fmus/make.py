@@ -6,17 +6,32 @@ project's FMI layer, some post-processed to be imperfect the way foreign FMUs ar
   starts at rest at its own origin), its modelDescription stripped of every unit, of the
   ``dependencies`` of its outputs and of the entries of ``ModelStructure/InitialUnknowns``.
 - ``FaultyCar``: the same vehicle whose doStep segfaults (fault = 1) or hangs (fault = 2) from
-  ``fault_time`` on (fault.c).
+  ``fault_time`` on, or whose initialisation / doStep / output computation fails (fault = 3 /
+  4 / 5) or which aborts (6) (fault.c).
+
+Broken binaries (:func:`build_broken`, each refused or coped with before any scenario): the
+third-party vehicle built as declared, with some of the FMI functions hidden from the binary
+by a linker version script (``HollowMe2``: FMI 2.0 Model Exchange lacking
+fmi2CompletedIntegratorStep and fmi2GetDerivatives; ``HalfMe2`` / ``HalfMe3``: co-simulation +
+Model Exchange whose Model Exchange functions are missing; ``HollowCs3``: FMI 3.0
+co-simulation lacking fmi3DoStep / fmi3EnterStepMode; ``HollowMe3``: FMI 3.0 Model Exchange
+lacking fmi3GetContinuousStateDerivatives), binaries whose initialisation code segfaults
+(``CtorCrash``) or hangs (``CtorHang``), one linked against a library the archive does not
+ship (``NoDepCar``) and one whose binary is not a shared library (``NotElf``). Broken copies of
+FaultyCar for the worker-failure kinds (:func:`build_worker_faults`): a GUID that does not match
+the binary (instantiate fails) and a member with a bad CRC-32.
 """
 
 from __future__ import annotations
 
 import re
+import struct
+import subprocess
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
 
-from fmus.build import build_fmu
+from fmus.build import FMI2_ME, FMI3_CS, FMI3_ME, Variant, build_fmu
 from fmus.spec import FmuSpec
 
 HERE = Path(__file__).resolve().parent
@@ -30,8 +45,8 @@ name = "fault"
 causality = "parameter"
 start = 0.0
 min = 0.0
-max = 2.0
-description = "0 = none, 1 = segfault, 2 = hang in doStep from fault_time on"
+max = 6.0
+description = "0 none, 1 segfault, 2 hang, 3-5 init / doStep / outputs fail, 6 abort"
 
 [[variable]]
 name = "fault_time"
@@ -39,6 +54,12 @@ causality = "parameter"
 start = 1.0
 unit = "s"
 description = "simulated time of the fault"
+
+[[variable]]
+name = "fault_clock"
+causality = "local"
+unit = "s"
+description = "the model's time (for faults of the output computation)"
 '''
 
 
@@ -51,9 +72,13 @@ def sae_car(out: Path) -> Path:
                              include_dirs=[TP]), out)
 
 
-def faulty_car(out: Path) -> Path:
+def faulty_car(out: Path, fault: float = 0.0, fault_time: float = 1.0) -> Path:
+    """FaultyCar; ``fault`` / ``fault_time``: the start values of those parameters (for
+    commands that set no parameter, e.g. check-fmu)."""
     toml = out / "faulty_car.toml"
-    toml.write_text(_renamed((TP / "variables.toml").read_text(), "FaultyCar") + _FAULT_VARS)
+    extra = _FAULT_VARS.replace("start = 0.0\nmin = 0.0", f"start = {fault!r}\nmin = 0.0", 1)
+    extra = extra.replace("start = 1.0\nunit", f"start = {fault_time!r}\nunit", 1)
+    toml.write_text(_renamed((TP / "variables.toml").read_text(), "FaultyCar") + extra)
     return build_fmu(FmuSpec("FaultyCar", toml, [HERE / "fault.c"], include_dirs=[TP]), out)
 
 
@@ -95,6 +120,106 @@ def strip_model_description(fmu: Path) -> None:
     with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as z:
         for name, data in members.items():
             z.writestr(name, data)
+
+
+# -- broken binaries ----------------------------------------------------------------------------
+FMI2_BOTH = Variant("2.0", ("cs", "me"), "fmi2both")
+FMI3_BOTH = Variant("3.0", ("cs", "me"), "fmi3both")
+_CTOR = {"CtorCrash": "volatile int *volatile nowhere = 0; *nowhere = 1; /* SIGSEGV */",
+         "CtorHang": "const struct timespec s = {1, 0}; for (;;) nanosleep(&s, 0);"}
+#: name -> (variant, FMI functions hidden from its binary)
+HOLLOW: dict[str, tuple[Variant, tuple[str, ...]]] = {
+    "HollowMe2": (FMI2_ME, ("fmi2CompletedIntegratorStep", "fmi2GetDerivatives")),
+    "HalfMe2": (FMI2_BOTH, ("fmi2CompletedIntegratorStep", "fmi2GetDerivatives",
+                            "fmi2NewDiscreteStates")),
+    "HollowCs3": (FMI3_CS, ("fmi3DoStep", "fmi3EnterStepMode")),
+    "HollowMe3": (FMI3_ME, ("fmi3GetContinuousStateDerivatives",)),
+    "HalfMe3": (FMI3_BOTH, ("fmi3GetContinuousStateDerivatives", "fmi3CompletedIntegratorStep",
+                            "fmi3ActivateModelPartition")),
+}
+
+
+def _tp_spec(out: Path, name: str, sources: list[Path] | None = None, **kw: object) -> FmuSpec:
+    toml = out / f"{name.lower()}.toml"
+    toml.write_text(_renamed((TP / "variables.toml").read_text(), name))
+    return FmuSpec(name, toml, sources or [TP / "model.c"], include_dirs=[TP], **kw)
+
+
+def hollow(out: Path, name: str) -> Path:
+    """The vehicle as ``HOLLOW[name]`` declares it, the listed functions hidden from the
+    binary (a version script: exact names win over the wildcard)."""
+    variant, hide = HOLLOW[name]
+    script = out / f"{name}.map"
+    script.write_text("{ global: *; local: " + "; ".join(hide) + "; };\n")
+    return build_fmu(_tp_spec(out, name, cflags=[f"-Wl,--version-script={script}"]), out,
+                     variant)
+
+
+def ctor(out: Path, name: str) -> Path:
+    """The vehicle with an ELF constructor (code run by dlopen) that crashes or hangs."""
+    src = out / f"{name.lower()}_ctor.c"
+    src.write_text("#define _POSIX_C_SOURCE 200809L\n#include <time.h>\n"
+                   f"__attribute__((constructor)) static void scmil_test_ctor(void) {{ "
+                   f"{_CTOR[name]} }}\n")
+    return build_fmu(_tp_spec(out, name, [TP / "model.c", src]), out)
+
+
+def no_dep_car(out: Path) -> Path:
+    """Linked against libscmil_gone.so, which is deleted after the build (not shipped)."""
+    src, lib = out / "scmil_gone.c", out / "libscmil_gone.so"
+    src.write_text("int scmil_gone(void) { return 0; }\n")
+    subprocess.run(["cc", "-shared", "-fPIC", "-o", str(lib), str(src)], check=True)
+    use = out / "use_gone.c"
+    use.write_text("int scmil_gone(void);\nint scmil_use_gone(void) { return scmil_gone(); }\n")
+    fmu = build_fmu(_tp_spec(out, "NoDepCar", [TP / "model.c", use],
+                             libs=["-lm", "-Wl,--no-as-needed", f"-L{out}", "-lscmil_gone"]), out)
+    lib.unlink()
+    return fmu
+
+
+def _rezip(src: Path, dst: Path, change: dict[str, bytes], stored: bool = False) -> Path:
+    with zipfile.ZipFile(src) as z:
+        members = {i.filename: z.read(i) for i in z.infolist()}
+    members.update(change)
+    with zipfile.ZipFile(dst, "w", zipfile.ZIP_STORED if stored else zipfile.ZIP_DEFLATED) as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    return dst
+
+
+def not_elf(out: Path, base: Path) -> Path:
+    """``base`` with its binary replaced by text."""
+    with zipfile.ZipFile(base) as z:
+        binary = next(n for n in z.namelist() if n.startswith("binaries/"))
+    return _rezip(base, out / "NotElf.fmu", {binary: b"#!/bin/sh\necho not a library\n"})
+
+
+def build_broken(out: Path) -> dict[str, Path]:
+    """Every broken-binary FMU of the module docstring, by name."""
+    out.mkdir(parents=True, exist_ok=True)
+    fmus = {name: hollow(out, name) for name in HOLLOW}
+    fmus.update({name: ctor(out, name) for name in _CTOR})
+    fmus["NoDepCar"] = no_dep_car(out)
+    fmus["NotElf"] = not_elf(out, fmus["HalfMe2"])
+    return fmus
+
+
+def build_worker_faults(out: Path, faulty_car: Path) -> dict[str, Path]:
+    """Copies of FaultyCar that fail in the worker's archive or instantiate stage."""
+    out.mkdir(parents=True, exist_ok=True)
+    with zipfile.ZipFile(faulty_car) as z:
+        md = z.read("modelDescription.xml")
+    guid = re.search(rb'guid="([^"]+)"', md).group(1)
+    bad_guid = _rezip(faulty_car, out / "FaultyCarGuid.fmu",
+                      {"modelDescription.xml": md.replace(guid, b"{00000000-bad0-guid}")})
+    crc = _rezip(faulty_car, out / "FaultyCarCrc.fmu", {}, stored=True)
+    with zipfile.ZipFile(crc) as z:
+        info = next(i for i in z.infolist() if i.filename.startswith("binaries/"))
+    data = bytearray(crc.read_bytes())
+    n, m = struct.unpack_from("<HH", data, info.header_offset + 26)
+    data[info.header_offset + 30 + n + m + info.file_size // 2] ^= 0xFF  # one byte of the data
+    crc.write_bytes(bytes(data))
+    return {"guid": bad_guid, "crc": crc}
 
 
 def build_all(out: Path) -> dict[str, Path]:
