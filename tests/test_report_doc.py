@@ -140,7 +140,8 @@ def test_the_chapter_and_the_configuration_index_are_in_the_pdf(document: dict) 
 def _uc_evidence(root: Path) -> dict[str, bool]:
     """Independently of the report: is there UC-3 / UC-4 evidence in the results folder?"""
     foreign = False
-    for run in root.glob("*/run.json"):
+    # scenario folders, and those one level deeper (make evidence's RESULTS/uc3/<stem>/)
+    for run in [*root.glob("*/run.json"), *root.glob("*/*/run.json")]:
         veh = json.loads(run.read_text()).get("fmus", {}).get("Vehicle", {})
         foreign |= not str(veh.get("path", "fmus/build/")).startswith("fmus/build/")
     hil = any({"lateness_ms", "rtt_ms"} <= set(json.loads(p.read_text()))
